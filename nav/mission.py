@@ -32,7 +32,7 @@ from maps.grid import OccupancyGrid
 from nav.angles import yaw_from_quaternion
 from nav.explore import Frontier, FrontierExplorer
 from nav.msgs import Setpoint, StateEstimate
-from nav.planning import Planner
+from nav.planning import DEFAULT_EFFORT, Planner
 from nav.reference import Reference
 
 
@@ -113,7 +113,7 @@ class PlanningConfig:
 
     robot_radius_m: float = 0.25  # [m] vehicle radius for the configuration space
     margin_m: float = 0.2  # [m] safety margin added to the radius (SLAM errors ~0.2 m)
-    time_budget_s: float = 0.1  # [s] OMPL budget per query
+    plan_effort: int = DEFAULT_EFFORT  # [-] OMPL motion checks per query after a first solution
     goal_tolerance_m: float = 0.2  # [m] a goal this close counts as reached
     check_margin_m: float = 0.1  # [m] margin of the blocked-path check (< margin_m)
 
@@ -137,7 +137,7 @@ class _PlanningTask:
     def _plan(self, grid: OccupancyGrid | None, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
         if grid is None:
             raise MissionError("no map to plan on")
-        return self._planner_for(grid).plan(start[:2], goal[:2], self.planning.time_budget_s)
+        return self._planner_for(grid).plan(start[:2], goal[:2], self.planning.plan_effort)
 
     def path_blocked(self, path: np.ndarray, grid: OccupancyGrid | None) -> bool:
         """True when the remaining ``path`` (n, 3) [m] crosses blocked space of the new map.

@@ -37,7 +37,7 @@ from nav.msgs import (
     RangeReading,
     StateEstimate,
 )
-from nav.slam.mapper import WALL, LogOddsMapper, project_scan
+from nav.slam.mapper import WALL, project_scan
 from nav.slam.matcher import DistanceMap, ScanMatch, ScanMatcher
 from nav.slam.offline import SlamConfig, SubmapSlam
 from nav.slam.posegraph import relative_pose
@@ -154,7 +154,7 @@ class SlamLocalizer:
         self.start_pose = np.asarray(start_pose, dtype=float)
         self.slam = SubmapSlam(cfg, self.start_pose)
         x0, y0 = self.start_pose[:2]
-        self.mapper = LogOddsMapper(cfg.mapper, (x0 - 10.0, y0 - 10.0), (20.0, 20.0))
+        self.mapper = self.slam.map_mapper((x0 - 10.0, y0 - 10.0), (20.0, 20.0))
         self.map_period_s = map_period_s
         self.map_error_std = np.asarray(map_error_std, dtype=float)  # (3,) submap error std
         self._prev_prior: np.ndarray | None = None

@@ -33,13 +33,21 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+try:  # numba is optional: without it the segment kernel runs as plain Python
+    from numba import njit
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only where numba is absent
+    HAVE_NUMBA = False
+
 from maps.errors import MissionError
 from maps.grid import OccupancyGrid
 
 SQRT2 = math.sqrt(2.0)  # [-]
-ALGORITHMS = ("bitstar", "informed_rrtstar", "rrtstar", "prmstar", "rrtconnect")
+ALGORITHMS = ("bitstar", "informed_rrtstar", "rrtstar", "rrtconnect")
 DEFAULT_ALGORITHM = "bitstar"  # chosen by measurement, docs/planning.md
-SIMPLIFY_TIME_S = 0.02  # [s] PathSimplifier budget
+DEFAULT_EFFORT = 500  # [-] motion checks an anytime planner spends after its first solution
+MAX_MOTION_CHECKS = 200_000  # [-] motion checks after which a query without solution gives up
 _OMPL_SEEDED = False  # OMPL's process-wide seed has been set
 
 
@@ -55,6 +63,85 @@ class UnreachableGoalError(MissionError):
     def __init__(self, reason: str) -> None:
         self.reason = reason
         super().__init__(reason)
+
+
+_CORNER_EPS = 1e-9  # [-] line crossings this close along the segment are one corner crossing
+
+
+def _segment_free(
+    free: np.ndarray, clear: np.ndarray, ax: float, ay: float, bx: float, by: float
+) -> bool:
+    """True when every cell the segment a -> b (grid coordinates [cells]) passes through is
+    free; ``free`` (H, W) uint8 (1 = free), ``clear`` (H, W) float32 its clearance [cells].
+
+    A fast accept comes first: a point ``p`` in cell ``c`` is at least ``clear[c] - sqrt(2)``
+    cells from any point of a blocked cell (half a diagonal at each end), so the segment is
+    free where it stays inside such discs (sphere tracing from both ends, a handful of steps).
+    The rest is walked cell by cell (Amanatides & Woo 1987): at each step the segment leaves
+    its cell through the nearer of the next vertical (x = k) and horizontal (y = k) grid line.
+    Where it passes through a grid corner (crossings within ``_CORNER_EPS`` of each other,
+    absorbing the rounding of the accumulated parameters) it steps to the diagonal cell: the
+    cells beside the corner share a single point with the segment, as with dense sampling.
+    Compiled with numba when it is installed; the same scalar code runs in Python otherwise.
+    """
+    h, w = free.shape
+    if not (0.0 <= ax < w and 0.0 <= ay < h and 0.0 <= bx < w and 0.0 <= by < h):
+        return False
+    if free[int(ay), int(ax)] == 0 or free[int(by), int(bx)] == 0:
+        return False
+    dx = bx - ax
+    dy = by - ay
+    length = math.sqrt(dx * dx + dy * dy)
+    if length == 0.0:
+        return True
+    ta = 0.0  # sphere tracing from a ...
+    for _ in range(8):
+        r = clear[int(ay + ta * dy), int(ax + ta * dx)] - SQRT2
+        if r <= 0.25:
+            break
+        ta += r / length
+        if ta >= 1.0:
+            return True
+    tb = 1.0  # ... then from b
+    for _ in range(8):
+        r = clear[int(ay + tb * dy), int(ax + tb * dx)] - SQRT2
+        if r <= 0.25:
+            break
+        tb -= r / length
+        if tb <= ta:
+            return True
+    x0, y0 = ax + ta * dx, ay + ta * dy
+    ix, iy = int(math.floor(x0)), int(math.floor(y0))
+    n_cells = abs(int(math.floor(ax + tb * dx)) - ix) + abs(int(math.floor(ay + tb * dy)) - iy)
+    sx = 1 if dx > 0.0 else -1
+    sy = 1 if dy > 0.0 else -1
+    inf = math.inf
+    # parameter (along a -> b) of the next vertical / horizontal line crossing, and the step
+    tmx = ((ix + (sx > 0)) - ax) / dx if dx != 0.0 else inf
+    tmy = ((iy + (sy > 0)) - ay) / dy if dy != 0.0 else inf
+    tdx = abs(1.0 / dx) if dx != 0.0 else inf
+    tdy = abs(1.0 / dy) if dy != 0.0 else inf
+    for _ in range(n_cells + 2):
+        if not (0 <= ix < w and 0 <= iy < h) or free[iy, ix] == 0:
+            return False
+        if min(tmx, tmy) >= tb:  # the segment ends in this cell (b's own cell was checked)
+            return True
+        if abs(tmx - tmy) <= _CORNER_EPS:  # through a grid corner: straight to the diagonal
+            ix += sx
+            iy += sy
+            tmx += tdx
+            tmy += tdy
+        elif tmx < tmy:
+            ix += sx
+            tmx += tdx
+        else:
+            iy += sy
+            tmy += tdy
+    return False  # not reached: rounding walked off the segment (conservative)
+
+
+if HAVE_NUMBA:
+    _segment_free = njit(cache=True, nogil=True)(_segment_free)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -121,11 +208,10 @@ class ConfigurationSpace:
         free_u8 = np.where(blocked, 0, 1).astype(np.uint8)
         self.clearance = cv2.distanceTransform(free_u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         _, self.labels = cv2.connectedComponents(free_u8, connectivity=4, ltype=cv2.CV_32S)
-        # flat views for scalar lookups from the OMPL callbacks (~50 ns each)
+        self._free_u8 = free_u8  # (H, W) uint8 1 = free, for the segment kernel
+        self._clear32 = np.ascontiguousarray(self.clearance, dtype=np.float32)
+        # a flat view for the scalar lookups of the OMPL state checker (~50 ns each)
         self._free_flat = memoryview(free_u8.ravel().tobytes())
-        self._clear_flat = memoryview(
-            np.ascontiguousarray(self.clearance, dtype=np.float32).ravel().tobytes()
-        ).cast("f")
 
     # ------------------------------------------------------------------ points
     @property
@@ -163,62 +249,9 @@ class ConfigurationSpace:
 
     # ------------------------------------------------------------------ segments
     def segment_is_free(self, ax: float, ay: float, bx: float, by: float) -> bool:
-        """Exact validity of the straight segment a -> b in grid coordinates [cells].
-
-        Every cell the open segment passes through is visited: the parameters ``t`` at which
-        the segment crosses a vertical (x = k) or horizontal (y = k) grid line are sorted, and
-        the midpoint of each interval between consecutive crossings lies in exactly one of the
-        traversed cells. A fast accept comes first: a point ``p`` in cell ``c`` is at least
-        ``clearance[c] - sqrt(2)`` cells from any point of a blocked cell (half a diagonal at
-        each end), so the segment is free when it stays inside such discs (sphere tracing
-        from both ends, a handful of scalar steps).
-        """
-        if not (self.grid_point_free(ax, ay) and self.grid_point_free(bx, by)):
-            return False
-        dx = bx - ax
-        dy = by - ay
-        length = math.hypot(dx, dy)
-        if length == 0.0:
-            return True
-        w = self.width
-        clear = self._clear_flat
-        # sphere tracing from a, then from b
-        ta = 0.0
-        for _ in range(8):
-            px = ax + ta * dx
-            py = ay + ta * dy
-            r = clear[int(py) * w + int(px)] - SQRT2
-            if r <= 0.25:
-                break
-            ta += r / length
-            if ta >= 1.0:
-                return True
-        tb = 1.0
-        for _ in range(8):
-            px = ax + tb * dx
-            py = ay + tb * dy
-            r = clear[int(py) * w + int(px)] - SQRT2
-            if r <= 0.25:
-                break
-            tb -= r / length
-            if tb <= ta:
-                return True
-        return self._traverse_free(ax + ta * dx, ay + ta * dy, ax + tb * dx, ay + tb * dy)
-
-    def _traverse_free(self, ax: float, ay: float, bx: float, by: float) -> bool:
-        """Exact cell traversal of a -> b (numpy), True when every visited cell is free."""
-        ts = [np.array([0.0, 1.0])]
-        for a, b in ((ax, bx), (ay, by)):
-            if b != a:
-                lo, hi = (a, b) if a < b else (b, a)
-                ks = np.arange(math.floor(lo) + 1, math.ceil(hi), dtype=float)
-                if ks.size:
-                    ts.append((ks - a) / (b - a))
-        t = np.sort(np.concatenate(ts))
-        mid = 0.5 * (t[:-1] + t[1:])
-        ix = np.floor(ax + mid * (bx - ax)).astype(np.int64)
-        iy = np.floor(ay + mid * (by - ay)).astype(np.int64)
-        return bool(self.cells_free(ix, iy).all())
+        """Exact validity of the straight segment a -> b in grid coordinates [cells]: every
+        cell it passes through is free (see :func:`_segment_free`)."""
+        return bool(_segment_free(self._free_u8, self._clear32, ax, ay, bx, by))
 
     def path_is_free(self, path_xy: np.ndarray) -> bool:
         """True when every segment of the (n, 2) world polyline [m] is free."""
@@ -528,7 +561,7 @@ class Planner:
         return gs, gg, escape
 
     def plan(
-        self, start_xy: np.ndarray, goal_xy: np.ndarray, time_budget_s: float = 0.1
+        self, start_xy: np.ndarray, goal_xy: np.ndarray, effort: int = DEFAULT_EFFORT
     ) -> np.ndarray:
         """Plan a collision-free path; see :meth:`plan_detailed`.
 
@@ -536,18 +569,18 @@ class Planner:
         -------
         (n, 2) waypoints in W [m], first = start, last = goal.
         """
-        return self.plan_detailed(start_xy, goal_xy, time_budget_s).path_xy
+        return self.plan_detailed(start_xy, goal_xy, effort).path_xy
 
     def plan_detailed(
-        self, start_xy: np.ndarray, goal_xy: np.ndarray, time_budget_s: float = 0.1
+        self, start_xy: np.ndarray, goal_xy: np.ndarray, effort: int = DEFAULT_EFFORT
     ) -> PlanResult:
         """Plan from ``start_xy`` to ``goal_xy`` (world points (2,) [m]).
 
         Steps: reachability check (raises fast for unreachable goals); if the straight line is
-        free, return it; otherwise OMPL solve with the time budget [s] (the anytime planners
-        use all of it), simplify, re-check. If OMPL finds no exact solution (the goal is
-        connected, so this only happens for very tight budgets), the grid any-angle path is
-        returned instead, flagged ``exact=False``.
+        free, return it; otherwise OMPL solve (an anytime planner improves its first solution
+        for ``effort`` more motion checks, see :func:`ompl_solve`), simplify, re-check. If
+        OMPL finds no exact solution (the goal is connected, so this only happens when it runs
+        out of checks), the grid any-angle path is returned instead, flagged ``exact=False``.
 
         Raises
         ------
@@ -563,7 +596,7 @@ class Planner:
             g = np.vstack([gs, gg])
             exact = True
         else:
-            solved = self._solve(gs, gg, time_budget_s)
+            solved = self._solve(gs, gg, effort)
             exact = solved is not None
             if solved is None:
                 ref = grid_shortest_path(cs, cs.to_world(gs), goal_xy)
@@ -591,11 +624,9 @@ class Planner:
         return not cs.path_is_free(np.asarray(path_xy, dtype=float)[:, :2])
 
     # ------------------------------------------------------------------ OMPL
-    def _solve(self, gs: np.ndarray, gg: np.ndarray, time_budget_s: float) -> np.ndarray | None:
+    def _solve(self, gs: np.ndarray, gg: np.ndarray, effort: int) -> np.ndarray | None:
         """OMPL query in grid coordinates; (n, 2) [cells] or None without an exact solution."""
-        return ompl_solve(
-            self.cspace, gs, gg, self.algorithm, time_budget_s, self.simplify, self.seed
-        )
+        return ompl_solve(self.cspace, gs, gg, self.algorithm, effort, self.simplify, self.seed)
 
 
 def _make_planner(og, si, algorithm: str):  # noqa: ANN001, ANN202 (OMPL types)
@@ -605,8 +636,6 @@ def _make_planner(og, si, algorithm: str):  # noqa: ANN001, ANN202 (OMPL types)
         return og.InformedRRTstar(si)
     if algorithm == "rrtstar":
         return og.RRTstar(si)
-    if algorithm == "prmstar":
-        return og.PRMstar(si)
     if algorithm == "rrtconnect":
         return og.RRTConnect(si)
     raise ValueError(f"unknown algorithm {algorithm!r}")
@@ -617,9 +646,10 @@ def ompl_solve(
     gs: np.ndarray,
     gg: np.ndarray,
     algorithm: str,
-    time_budget_s: float,
+    effort: int,
     simplify: bool = True,
     seed: int | None = None,
+    max_checks: int = MAX_MOTION_CHECKS,
 ) -> np.ndarray | None:
     """One OMPL query from grid point ``gs`` to ``gg`` (2,) [cells].
 
@@ -627,6 +657,10 @@ def ompl_solve(
     :meth:`ConfigurationSpace.grid_point_free`, the motion validator the exact
     :meth:`ConfigurationSpace.segment_is_free`, the objective path length. All OMPL objects
     live in this function only (no "nanobind: leaked" noise at exit).
+
+    The planner's budget is counted in motion checks, not seconds: an anytime planner stops
+    ``effort`` checks after its first exact solution (or after ``max_checks`` without one),
+    so with a fixed seed a query gives the same path on any machine under any load.
 
     Returns
     -------
@@ -655,8 +689,11 @@ def ompl_solve(
     seg_free = cspace.segment_is_free
     ss.setStateValidityChecker(lambda s: point_free(s[0], s[1]))
 
+    checks = [0]  # motion checks so far: the planner's effort
+
     class _SegmentValidator(ob.MotionValidator):
         def checkMotion(self, a, b) -> bool:  # noqa: ANN001, N802 (OMPL API)
+            checks[0] += 1
             return seg_free(a[0], a[1], b[0], b[1])
 
     validator = _SegmentValidator(si)
@@ -674,7 +711,23 @@ def ompl_solve(
         planner.setRange(0.1 * math.hypot(cspace.width, cspace.height))
     ss.setPlanner(planner)
     ss.setup()
-    ss.solve(float(time_budget_s))
+    # BIT* publishes its solutions only when it returns, but reports its best cost meanwhile;
+    # planners without bestCost() count their effort from the start
+    best_cost = getattr(planner, "bestCost", None)
+    first_solution_at = [-1]
+
+    def spent() -> bool:
+        # effort, not wall time: the same query gives the same path on any machine and load
+        n = checks[0]
+        if first_solution_at[0] < 0:
+            if best_cost is None or math.isfinite(best_cost().value()):
+                first_solution_at[0] = n
+            return n >= max_checks
+        return n - first_solution_at[0] >= effort
+
+    ptc = ob.PlannerTerminationCondition(spent)
+    ss.solve(ptc)
+    del ptc
     if not ss.haveExactSolutionPath():
         ss.clear()
         return None
@@ -683,7 +736,7 @@ def ompl_solve(
     out = raw
     if simplify and raw.shape[0] > 2:
         simplifier = og.PathSimplifier(si)
-        simplifier.simplify(path, SIMPLIFY_TIME_S)
+        simplifier.simplifyMax(path)
         candidate = np.array([[s[0], s[1]] for s in path.getStates()], dtype=float)
         ok = all(
             seg_free(a[0], a[1], b[0], b[1])
@@ -782,7 +835,7 @@ def random_queries(
 def measure_plan_ms(
     seed: int = 0,
     n_queries: int = 5,
-    time_budget_s: float = 0.1,
+    effort: int = DEFAULT_EFFORT,
     robot_radius_m: float = 0.25,
     margin_m: float = 0.1,
 ) -> float:
@@ -794,15 +847,15 @@ def measure_plan_ms(
         Seeds the query selection and OMPL.
     n_queries
         Number of (start, goal) pairs, each >= 10 m apart and without line of sight.
-    time_budget_s
-        OMPL time budget per query [s].
+    effort
+        Motion checks the planner spends after its first solution [-].
     robot_radius_m, margin_m
         Vehicle radius and safety margin [m].
     """
     grid = benchmark_grid(seed)
     planner = Planner(grid, robot_radius_m, margin_m, seed=seed)
     queries = random_queries(planner.cspace, n_queries, np.random.default_rng(seed))
-    times = [planner.plan_detailed(a, b, time_budget_s).plan_ms for a, b in queries]
+    times = [planner.plan_detailed(a, b, effort).plan_ms for a, b in queries]
     return float(np.median(times))
 
 
@@ -811,7 +864,7 @@ class ComparisonRow:
     """One planner's measured quality and speed over a set of queries."""
 
     algorithm: str
-    time_budget_s: float  # [s]
+    effort: int  # [-] motion checks after the first solution
     ratio_mean: float  # [-] mean path length / any-angle grid reference length
     ratio_max: float  # [-]
     ratio16_max: float  # [-] max path length / 16-connected Dijkstra length
@@ -821,7 +874,7 @@ class ComparisonRow:
 
 
 def compare_planners(
-    budgets_s: tuple[float, ...] = (0.05, 0.1, 0.5),
+    efforts: tuple[int, ...] = (300, 1500, 6000),
     n_queries: int = 8,
     seed: int = 0,
     robot_radius_m: float = 0.25,
@@ -829,16 +882,17 @@ def compare_planners(
 ) -> list[ComparisonRow]:
     """Measure every algorithm in ``ALGORITHMS`` on the benchmark floorplan: path length
     against the grid references (:func:`grid_shortest_path`) and planning time, for each
-    OMPL time budget [s]. ``python -m nav.planning`` prints the table (docs/planning.md)."""
+    effort (motion checks after the first solution). ``python -m nav.planning`` prints the
+    table (docs/planning.md)."""
     grid = benchmark_grid(seed)
     cs = ConfigurationSpace(grid, robot_radius_m, margin_m)
     queries = random_queries(cs, n_queries, np.random.default_rng(seed))
     refs = [grid_shortest_path(cs, a, b) for a, b in queries]
     rows = []
-    for budget in budgets_s:
+    for effort in efforts:
         for alg in ALGORITHMS:
             planner = Planner(grid, robot_radius_m, margin_m, algorithm=alg, seed=seed)
-            results = [planner.plan_detailed(a, b, budget) for a, b in queries]
+            results = [planner.plan_detailed(a, b, effort) for a, b in queries]
             if not all(cs.path_is_free(r.path_xy) for r in results):
                 raise AssertionError(f"{alg} returned a path through blocked space")
             ratios = [r.length_m / ref.length_m for r, ref in zip(results, refs, strict=True)]
@@ -846,7 +900,7 @@ def compare_planners(
             rows.append(
                 ComparisonRow(
                     alg,
-                    budget,
+                    effort,
                     float(np.mean(ratios)),
                     float(np.max(ratios)),
                     float(np.max(r16)),
@@ -860,12 +914,12 @@ def compare_planners(
 
 if __name__ == "__main__":
     print(
-        "| algorithm | budget s | ratio mean | ratio max | ratio max vs 16-conn | plan ms | exact |"
+        "| algorithm | effort | ratio mean | ratio max | ratio max vs 16-conn | plan ms | exact |"
     )
     print("|---|---|---|---|---|---|---|")
     for row in compare_planners():
         print(
-            f"| {row.algorithm} | {row.time_budget_s:.2f} | {row.ratio_mean:.3f} | "
+            f"| {row.algorithm} | {row.effort} | {row.ratio_mean:.3f} | "
             f"{row.ratio_max:.3f} | {row.ratio16_max:.3f} | {row.plan_ms_median:.0f} | "
             f"{row.exact}/{row.queries} |"
         )

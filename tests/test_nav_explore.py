@@ -165,7 +165,7 @@ def test_exploration_loop_reaches_full_coverage(strategy: str) -> None:
         if goal is None:
             break
         try:
-            path = Planner(grid, 0.25, 0.1, seed=0).plan(pos, goal.goal_xy, 0.03)
+            path = Planner(grid, 0.25, 0.1, seed=0).plan(pos, goal.goal_xy, 100)
         except UnreachableGoalError:
             ex.blacklist(goal.goal_xy)
             continue

@@ -102,7 +102,7 @@ def test_grid_reference_on_empty_map_matches_analytic_lengths() -> None:
 def test_paths_stay_in_inflated_free_space(planner: Planner) -> None:
     queries = [((1.0, 1.0), (11.0, 7.0)), ((1.0, 6.5), (8.0, 1.0)), ((4.5, 0.8), (2.0, 6.0))]
     for start, goal in queries:
-        res = planner.plan_detailed(np.array(start), np.array(goal), 0.2)
+        res = planner.plan_detailed(np.array(start), np.array(goal), 1000)
         path = res.path_xy
         assert res.exact
         np.testing.assert_allclose(path[0], start)
@@ -114,7 +114,7 @@ def test_paths_stay_in_inflated_free_space(planner: Planner) -> None:
 def test_path_length_within_ten_percent_of_grid_optimal(planner: Planner) -> None:
     start, goal = np.array([1.0, 6.5]), np.array([11.0, 7.0])
     ref = grid_shortest_path(planner.cspace, start, goal)
-    res = planner.plan_detailed(start, goal, 0.3)
+    res = planner.plan_detailed(start, goal, 1000)
     assert res.length_m / ref.length_m <= 1.10
     assert res.length_m / ref.length_16_m <= 1.10
     # and it did have to go around: through the door, much longer than the straight line
@@ -158,7 +158,7 @@ def test_blocked_start_escapes_to_nearest_free_cell(planner: Planner) -> None:
 
 
 def test_path_is_blocked_after_the_map_changes(planner: Planner) -> None:
-    path = planner.plan(np.array([1.0, 1.0]), np.array([11.0, 1.5]), 0.1)
+    path = planner.plan(np.array([1.0, 1.0]), np.array([11.0, 1.5]))
     assert not planner.path_is_blocked(path)
     changed = two_rooms()
     changed.prob[10:22, 59:61] = 1.0  # the door closes
@@ -171,3 +171,17 @@ def test_straight_line_when_visible(planner: Planner) -> None:
     path = planner.plan(np.array([1.0, 1.0]), np.array([4.0, 1.5]))
     assert path.shape == (2, 2)
     assert path_length(path) == pytest.approx(math.hypot(3.0, 0.5))
+
+
+def test_segment_check_at_grid_corners() -> None:
+    occ = np.zeros((20, 20), np.float32)
+    occ[10, 10] = 1.0  # one blocked cell, no inflation: cells (col, row) = (10, 10)
+    cs = ConfigurationSpace(OccupancyGrid(occ, RES), 0.0, 0.0)
+    # through the cell's corner (10, 10) diagonally (one shared point, as dense sampling sees it)
+    assert cs.segment_is_free(8.5, 11.5, 11.5, 8.5)
+    # cell centres to cell centres diagonally, passing the corner (10, 11) of the blocked cell
+    assert cs.segment_is_free(8.5, 9.5, 11.5, 12.5)
+    assert not cs.segment_is_free(8.5, 8.5, 11.5, 11.5)  # the other diagonal crosses the cell
+    assert cs.segment_is_free(9.5, 12.5, 11.0, 11.0)  # ends on the corner (11, 11) from above
+    assert cs.segment_is_free(10.0, 2.0, 10.0, 9.999)  # along the grid line x = 10, below it
+    assert not cs.segment_is_free(5.5, 10.5, 15.5, 10.5)  # straight through it

@@ -78,7 +78,8 @@ def test_covariance_is_large_along_a_featureless_corridor() -> None:
     assert np.allclose(cov, cov.T)
     assert np.all(np.linalg.eigvalsh(cov) > 0)
     assert cov[0, 0] > 100 * cov[1, 1]  # along the corridor >> across it
-    assert abs(m.pose[1] - 1.525) < 0.01 and abs(m.pose[2]) < 0.003
+    # wall cell centres at y = 0.525 and 2.525 m: the points at -0.99 and +1.01 m fit at 1.515
+    assert abs(m.pose[1] - 1.515) < 1e-3 and abs(m.pose[2]) < 0.003
 
 
 def test_measurement_and_bad_input(room) -> None:

@@ -108,6 +108,13 @@ class MapperConfig:
     plane_max_flatness: float = 0.3  # [-] window eigenvalue ratio above it: not a line
 
 
+def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) index ranges of the runs of at least two consecutive True ``flags`` (n,)."""
+    f = np.concatenate([[False], np.asarray(flags, bool), [False]])
+    edges = np.flatnonzero(f[1:] != f[:-1])
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True) if b - a >= 2]
+
+
 class LogOddsMapper:
     """A growing log-odds occupancy grid (grid yaw 0, row 0 = lowest y).
 
@@ -135,8 +142,11 @@ class LogOddsMapper:
         self.log_odds = np.zeros((h, w), dtype=np.float32)  # (H, W) [-]
         self.observed = np.zeros((h, w), dtype=bool)  # (H, W) touched by any update
         # (6, H, W) moments of the wall endpoints in each cell, relative to the cell centre:
-        # count, sum dx, sum dy [m], sum dx^2, dx dy, dy^2 [m^2] (misses do not touch them)
-        self.moments = np.zeros((6, h, w), dtype=np.float32)
+        # count, sum dx, sum dy [m], sum dx^2, dx dy, dy^2 [m^2] (misses do not touch them);
+        # kept only for matching against sub-cell wall lines (a map for planning needs none)
+        self.moments: np.ndarray | None = (
+            np.zeros((6, h, w), dtype=np.float32) if self.config.subcell_planes else None
+        )
         self.n_updates = 0
 
     @property
@@ -168,7 +178,8 @@ class LogOddsMapper:
             pad = ((bottom, top), (left, right))
             self.log_odds = np.pad(self.log_odds, pad)
             self.observed = np.pad(self.observed, pad)
-            self.moments = np.pad(self.moments, ((0, 0), *pad))
+            if self.moments is not None:
+                self.moments = np.pad(self.moments, ((0, 0), *pad))
             self.origin = self.origin - np.array([left, bottom]) * res
 
     # ---------------------------------------------------------------- update
@@ -234,28 +245,19 @@ class LogOddsMapper:
         cv2.fillPoly(mask, [poly], 1, lineType=cv2.LINE_8, shift=_SHIFT)
         # the polygon's edges between neighbouring wall hits run along the wall itself: keep
         # them out of the free space, or every scan would erase the walls it grazes
+        # (drawn as one polyline per run of consecutive hits: the same pixels as segment by
+        # segment, a few calls instead of hundreds)
         ends = poly[1:]
-        pair = np.nonzero(hits[:-1] & hits[1:])[0]
-        if pair.size:
-            segs = np.stack([ends[pair], ends[pair + 1]], axis=1)  # (P, 2, 2)
-            cv2.polylines(mask, list(segs), False, 0, 1, cv2.LINE_8, _SHIFT)
+        runs = _runs(hits)
+        if runs:
+            cv2.polylines(mask, [ends[a:b] for a, b in runs], False, 0, 1, cv2.LINE_8, _SHIFT)
         upd = mask.astype(np.float32) * np.float32(self.config.log_odds_miss)
         hc = np.floor(self._to_cells(q[hits])).astype(int) - np.array([c0, r0])
         ok = (hc[:, 0] >= 0) & (hc[:, 0] < c1 - c0) & (hc[:, 1] >= 0) & (hc[:, 1] < r1 - r0)
         hc = hc[ok]
         upd[hc[:, 1], hc[:, 0]] = np.float32(self.config.log_odds_hit)
-        # endpoint moments (every endpoint, at its exact position)
-        if hc.shape[0]:
-            cw = c1 - c0
-            rel = (self._to_cells(q[hits][ok]) - np.floor(self._to_cells(q[hits][ok])) - 0.5) * (
-                self.resolution
-            )
-            flat = hc[:, 1] * cw + hc[:, 0]
-            n_cells = (r1 - r0) * cw
-            dx, dy = rel[:, 0], rel[:, 1]
-            mom = self.moments[:, r0:r1, c0:c1]
-            for i, wgt in enumerate((None, dx, dy, dx * dx, dx * dy, dy * dy)):
-                mom[i] += np.bincount(flat, wgt, n_cells).reshape(r1 - r0, cw).astype(np.float32)
+        if self.moments is not None and hc.shape[0]:
+            self._add_moments(q[hits][ok], hc + np.array([c0, r0]))
         win = self.log_odds[r0:r1, c0:c1]
         win += upd
         np.clip(win, self.config.log_odds_min, self.config.log_odds_max, out=win)
@@ -263,6 +265,19 @@ class LogOddsMapper:
         obs |= mask.astype(bool)
         obs[hc[:, 1], hc[:, 0]] = True
         self.n_updates += 1
+
+    def _add_moments(self, q: np.ndarray, cells: np.ndarray) -> None:
+        """Accumulate the endpoint moments of wall hits ``q`` (N, 2) [m] in W, in their cells
+        ``cells`` (N, 2) (column, row) of the grid (every endpoint at its exact position)."""
+        assert self.moments is not None
+        rel = (self._to_cells(q) - cells - 0.5) * self.resolution
+        dx, dy = rel[:, 0], rel[:, 1]
+        flat = cells[:, 1] * self.log_odds.shape[1] + cells[:, 0]
+        uniq, inv = np.unique(flat, return_inverse=True)
+        sums = np.empty((6, uniq.size))
+        for i, wgt in enumerate((None, dx, dy, dx * dx, dx * dy, dy * dy)):
+            sums[i] = np.bincount(inv, wgt, uniq.size)
+        self.moments.reshape(6, -1)[:, uniq] += sums.astype(np.float32)
 
     def update_kinds(
         self,
@@ -310,6 +325,7 @@ class LogOddsMapper:
         +- ``half_size_m`` [m] (cheaper on a large map)."""
         occ = self.occupied_mask(threshold)
         origin = self.origin.copy()
+        mom = self.moments
         if center_xy is not None and half_size_m is not None:
             lo = np.floor(self._to_cells(np.asarray(center_xy)[None, :] - half_size_m)[0])
             hi = np.ceil(self._to_cells(np.asarray(center_xy)[None, :] + half_size_m)[0])
@@ -317,17 +333,15 @@ class LogOddsMapper:
             c0, r0 = int(np.clip(lo[0], 0, w - 1)), int(np.clip(lo[1], 0, h - 1))
             c1, r1 = int(np.clip(hi[0], c0 + 1, w)), int(np.clip(hi[1], r0 + 1, h))
             occ = occ[r0:r1, c0:c1]
-            mom = self.moments[:, r0:r1, c0:c1]
+            mom = None if mom is None else mom[:, r0:r1, c0:c1]
             origin = origin + np.array([c0, r0]) * self.resolution
-        else:
-            mom = self.moments
         dmap = DistanceMap.from_occupied(
             occ,
             self.resolution,
             (float(origin[0]), float(origin[1]), 0.0),
             self.config.distance_max_m,
         )
-        if self.config.subcell_planes:
+        if mom is not None:
             cfg = self.config
             dmap.planes = surface_planes(
                 occ, mom, self.resolution, dmap.origin, cfg.plane_window, cfg.plane_max_flatness

@@ -21,6 +21,7 @@ The choice (see docs/slam.md) was made by measurement on the Freiburg 079 and In
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -30,6 +31,13 @@ import numpy as np
 from maps.grid import OccupancyGrid
 from nav.angles import wrap_angle
 from nav.msgs import PoseMeasurement
+
+try:  # numba is optional: without it the Gauss-Newton kernel runs as plain Python (slow)
+    from numba import njit
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only where numba is absent
+    HAVE_NUMBA = False
 
 
 def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -210,32 +218,6 @@ def _interp_distance(
     return d, du * inv, dv * inv, inside
 
 
-def _plane_residuals(
-    dmap: DistanceMap, q: np.ndarray, rx: np.ndarray, ry: np.ndarray, truncation_m: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Point-to-line residuals (M,) [m] and their Jacobian (M, 3) of world points q (N, 2)
-    (``rx, ry`` (N,): the rotated body points, for d q / d theta); see gauss_newton_level."""
-    planes = dmap.planes
-    assert planes is not None
-    g = np.floor(dmap.to_grid_coords(q)).astype(np.intp)
-    h, w = dmap.distance.shape
-    inside = (g[:, 0] >= 0) & (g[:, 0] < w) & (g[:, 1] >= 0) & (g[:, 1] < h)
-    flat = np.where(inside, g[:, 1] * w + g[:, 0], 0)
-    near = inside & (dmap.distance.ravel()[flat] < truncation_m)
-    index, table = planes
-    p = table[:, index.ravel()[flat[near]]]
-    nx, ny, wt = p[0], p[1], p[4]
-    dx, dy = q[near, 0] - p[2], q[near, 1] - p[3]
-    r1 = nx * dx + ny * dy
-    r2 = wt * (nx * dy - ny * dx)
-    a, b = rx[near], ry[near]
-    j1 = np.stack([nx, ny, -nx * b + ny * a], axis=1)
-    j2 = wt[:, None] * np.stack([-ny, nx, ny * b + nx * a], axis=1)
-    k1 = np.abs(r1) < truncation_m
-    k2 = (wt > 0) & (np.abs(r2) < truncation_m) & k1
-    return np.concatenate([r1[k1], r2[k2]]), np.vstack([j1[k1], j2[k2]])
-
-
 def gauss_newton_level(
     dmap: DistanceMap,
     points: np.ndarray,
@@ -246,7 +228,7 @@ def gauss_newton_level(
     tolerance_rad: float = 1e-4,
     damping: float = 1e-6,
     planes: bool = False,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+) -> tuple[np.ndarray, np.ndarray, float, int, int]:
     """Gauss-Newton on the truncated point-to-map distance at one level.
 
     With ``planes`` (and ``dmap.planes`` present) the residuals are point-to-line instead:
@@ -265,47 +247,151 @@ def gauss_newton_level(
 
     and each step solves ``(J^T J + lambda I) dxi = -J^T r`` (Kohlbrecher 2011, eq. 7-12).
 
-    Returns the pose (3,), the normal matrix J^T J (3, 3), the residuals of the final inliers
-    [m] and the iteration count.
+    Returns the pose (3,), the normal matrix J^T J (3, 3) and the sum of squares [m^2] and
+    count of the residuals of the last iteration's inliers, and the iteration count. The
+    iterations run in one compiled kernel (:func:`_gauss_newton_kernel`).
     """
-    pose = np.array(pose, dtype=float)
-    px, py = points[:, 0], points[:, 1]
+    pts = np.ascontiguousarray(points, dtype=np.float64)
     use_planes = planes and dmap.planes is not None
-    hess = np.zeros((3, 3))
-    r = np.zeros(0)
+    index, table = dmap.planes if use_planes else _NO_PLANES  # type: ignore[misc]
+    ox, oy, oyaw = dmap.origin
+    out = _gauss_newton_kernel(
+        dmap.distance, float(ox), float(oy), float(oyaw), float(dmap.resolution),
+        index, table, use_planes, pts[:, 0].copy(), pts[:, 1].copy(),
+        float(pose[0]), float(pose[1]), float(pose[2]), float(truncation_m),
+        int(max_iterations), float(tolerance_m), float(tolerance_rad), float(damping),
+    )  # fmt: skip
+    x, y, th, h00, h01, h02, h11, h12, h22, ssq, n_in, it = out
+    hess = np.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]])
+    return np.array([x, y, float(wrap_angle(th))]), hess, float(ssq), int(n_in), int(it)
+
+
+_NO_PLANES = (np.zeros((1, 1), np.int32), np.zeros((5, 1), np.float32))
+
+
+def _gauss_newton_kernel(
+    dist, ox, oy, oyaw, res, index, table, use_planes, px, py,
+    x, y, th, trunc, max_it, tol_m, tol_rad, damping,
+):  # fmt: skip  # noqa: ANN001, ANN202 (numba kernel; see gauss_newton_level)
+    """The iterations of :func:`gauss_newton_level` as scalar loops over the points: the
+    normal equations are accumulated point by point and the damped 3x3 system solved by LU
+    (a closed form loses the degenerate axis of a corridor to cancellation). Grid coordinates
+    of a world point ``q``: ``g = R(-oyaw) (q - o) / res``; bilinear cells centre at
+    ``g - 0.5``."""
+    h, w = dist.shape
+    co, so = math.cos(oyaw), math.sin(oyaw)
+    inv = 1.0 / res
+    h00 = h01 = h02 = h11 = h12 = h22 = 0.0
+    ssq = 0.0
+    n_in = 0
     it = 0
-    for _ in range(max_iterations):
+    for _ in range(max_it):
         it += 1
-        c, s = np.cos(pose[2]), np.sin(pose[2])
-        rx = c * px - s * py
-        ry = s * px + c * py
-        q = np.stack([rx + pose[0], ry + pose[1]], axis=1)
-        if use_planes:
-            r, jac = _plane_residuals(dmap, q, rx, ry, truncation_m)
-        else:
-            d, gx, gy, inside = _interp_distance(dmap, q)
-            inl = inside & (d < truncation_m)
-            r = d[inl]
-            gx, gy = gx[inl], gy[inl]
-            jt = gx * -ry[inl] + gy * rx[inl]
-            jac = np.stack([gx, gy, jt], axis=1)
-        hess = jac.T @ jac
-        if r.size < 3:
+        c, s = math.cos(th), math.sin(th)
+        h00 = h01 = h02 = h11 = h12 = h22 = 0.0
+        g0 = g1 = g2 = 0.0
+        ssq = 0.0
+        n_in = 0
+        for i in range(px.shape[0]):
+            rx = c * px[i] - s * py[i]
+            ry = s * px[i] + c * py[i]
+            qx, qy = rx + x, ry + y
+            gx = (co * (qx - ox) + so * (qy - oy)) * inv
+            gy = (-so * (qx - ox) + co * (qy - oy)) * inv
+            if use_planes:
+                cx, cy = math.floor(gx), math.floor(gy)
+                if not (0 <= cx < w and 0 <= cy < h):
+                    continue
+                icx, icy = int(cx), int(cy)
+                if not dist[icy, icx] < trunc:
+                    continue
+                k = index[icy, icx]
+                nx, ny = table[0, k], table[1, k]
+                ddx, ddy = qx - table[2, k], qy - table[3, k]
+                wt = table[4, k]
+                r1 = nx * ddx + ny * ddy
+                if not abs(r1) < trunc:
+                    continue
+                j0, j1, j2 = nx, ny, -nx * ry + ny * rx
+                h00 += j0 * j0
+                h01 += j0 * j1
+                h02 += j0 * j2
+                h11 += j1 * j1
+                h12 += j1 * j2
+                h22 += j2 * j2
+                g0 += j0 * r1
+                g1 += j1 * r1
+                g2 += j2 * r1
+                ssq += r1 * r1
+                n_in += 1
+                r2 = wt * (nx * ddy - ny * ddx)
+                if wt > 0.0 and abs(r2) < trunc:
+                    j0, j1, j2 = -wt * ny, wt * nx, wt * (ny * ry + nx * rx)
+                    h00 += j0 * j0
+                    h01 += j0 * j1
+                    h02 += j0 * j2
+                    h11 += j1 * j1
+                    h12 += j1 * j2
+                    h22 += j2 * j2
+                    g0 += j0 * r2
+                    g1 += j1 * r2
+                    g2 += j2 * r2
+                    ssq += r2 * r2
+                    n_in += 1
+            else:
+                ux, uy = gx - 0.5, gy - 0.5
+                fx, fy = math.floor(ux), math.floor(uy)
+                if not (0 <= fx < w - 1 and 0 <= fy < h - 1):
+                    continue
+                ix, iy = int(fx), int(fy)
+                u, v = ux - fx, uy - fy
+                d00, d10 = dist[iy, ix], dist[iy, ix + 1]
+                d01, d11 = dist[iy + 1, ix], dist[iy + 1, ix + 1]
+                a = d10 - d00
+                b = d11 - d01
+                d = d00 + u * a + v * (d01 - d00) + u * v * (b - a)
+                if not d < trunc:
+                    continue
+                du = a + v * (b - a)
+                dv = (d01 - d00) + u * (d11 - d10 - d01 + d00)
+                j0 = (co * du - so * dv) * inv
+                j1 = (so * du + co * dv) * inv
+                j2 = -j0 * ry + j1 * rx
+                h00 += j0 * j0
+                h01 += j0 * j1
+                h02 += j0 * j2
+                h11 += j1 * j1
+                h12 += j1 * j2
+                h22 += j2 * j2
+                g0 += j0 * d
+                g1 += j1 * d
+                g2 += j2 * d
+                ssq += d * d
+                n_in += 1
+        if n_in < 3:
             break
-        grad = jac.T @ r
-        try:
-            step = -np.linalg.solve(hess + damping * np.eye(3), grad)
-        except np.linalg.LinAlgError:
+        mat = np.array([[h00 + damping, h01, h02], [h01, h11 + damping, h12],
+                        [h02, h12, h22 + damping]])  # fmt: skip
+        step = np.linalg.solve(mat, -np.array([g0, g1, g2]))  # LU: exact for singular axes
+        sx, sy, st = step[0], step[1], step[2]
+        if not (math.isfinite(sx) and math.isfinite(sy) and math.isfinite(st)):
             break
         # guard against wild steps on flat residuals: at most a truncation width per step
-        n = np.hypot(step[0], step[1])
-        if n > truncation_m:
-            step *= truncation_m / n
-        pose += step
-        if np.hypot(step[0], step[1]) < tolerance_m and abs(step[2]) < tolerance_rad:
+        n = math.hypot(sx, sy)
+        if n > trunc:
+            sx *= trunc / n
+            sy *= trunc / n
+            st *= trunc / n
+        x += sx
+        y += sy
+        th += st
+        if math.hypot(sx, sy) < tol_m and abs(st) < tol_rad:
             break
-    pose[2] = float(wrap_angle(pose[2]))
-    return pose, hess, r, it
+    return x, y, th, h00, h01, h02, h11, h12, h22, ssq, n_in, it
+
+
+if HAVE_NUMBA:
+    _gauss_newton_kernel = njit(cache=True, nogil=True)(_gauss_newton_kernel)
 
 
 def correlative_search(
@@ -501,11 +587,11 @@ class ScanMatcher:
                 cfg.search_angular_step_rad,
                 cfg.search_min_angular_step_rad,
             )
-        iters = 0
+        iters = n_in = 0
+        ssq = 0.0
         hess = np.zeros((3, 3))
-        r = np.zeros(0)
         for level, w in enumerate(cfg.truncation_m):
-            pose, hess, r, it = gauss_newton_level(
+            pose, hess, ssq, n_in, it = gauss_newton_level(
                 dmap,
                 pts,
                 pose,
@@ -517,9 +603,8 @@ class ScanMatcher:
                 planes=cfg.planes and level == len(cfg.truncation_m) - 1,
             )
             iters += it
-        n_in = int(r.size)
         res = dmap.resolution
-        sigma2 = max(float(r @ r) / max(n_in - 3, 1), res * res / 12.0)
+        sigma2 = max(ssq / max(n_in - 3, 1), res * res / 12.0)
         cov = self._covariance(hess, sigma2)
         well = n_in >= max(cfg.min_inliers, 3) and np.linalg.cond(hess) < 1e8
         d, _, _, inside = _interp_distance(dmap, transform_points(pose, pts))
@@ -529,7 +614,7 @@ class ScanMatcher:
             pose=pose,
             covariance=cov,
             inlier_fraction=n_close / max(pts.shape[0], 1),
-            rms_m=float(np.sqrt(r @ r / max(n_in, 1))),
+            rms_m=float(np.sqrt(ssq / max(n_in, 1))),
             iterations=iters,
             converged=bool(well),
             score=score if pts.shape[0] else 0.0,

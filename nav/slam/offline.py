@@ -17,6 +17,7 @@ The pipeline (after Cartographer's 2D design, Hess et al. 2016, with Hector's ma
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -390,12 +391,17 @@ class SubmapSlam:
             out[k] = compose(node_poses[self.node_ids[n]], relative_pose(nl, pose))
         return out
 
+    def map_mapper(self, origin_xy: tuple[float, float], size_m: tuple[float, float]):
+        """An empty LogOddsMapper for the output map (no matching: no wall-line moments)."""
+        cfg = dataclasses.replace(self.config.mapper, subcell_planes=False)
+        return LogOddsMapper(cfg, origin_xy, size_m)
+
     def build_map(self, poses: np.ndarray, progress: Callable[[int], None] | None = None):
         """A LogOddsMapper with every scan inserted at ``poses`` (S, 3)."""
-        r = self.config.max_range_m
+        r = self.config.mapper.grow_chunk_m  # [m] margin; the grid grows to the scans
         lo = poses[:, :2].min(axis=0) - r
         hi = poses[:, :2].max(axis=0) + r
-        mapper = LogOddsMapper(self.config.mapper, (lo[0], lo[1]), (hi[0] - lo[0], hi[1] - lo[1]))
+        mapper = self.map_mapper((lo[0], lo[1]), (hi[0] - lo[0], hi[1] - lo[1]))
         for k, (pts, kinds) in enumerate(self.scans):
             mapper.update_kinds(poses[k], pts, kinds)
             if progress is not None:
