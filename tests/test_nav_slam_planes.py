@@ -34,10 +34,11 @@ def test_wall_line_recovers_a_sub_cell_surface() -> None:
     dmap = m.distance_map()
     assert dmap.planes is not None
     index, table = dmap.planes
-    # query the cells along x = 2.0 .. 3.0 just in front of the wall
+    # the wall's occupied cells along x = 2.0 .. 3.0
     cols = np.arange(int(2.0 / RES), int(3.0 / RES))
-    row = int(2.4 / RES)
+    row = int(y_wall / RES)
     k = index[row, cols]
+    assert np.all(k >= 0) and np.all(index[row - 3, cols] == -1)
     ny, py, wt = table[1, k], table[3, k], table[4, k]
     assert np.all(np.abs(ny) > 0.995)  # within 0.1 rad of the true normal (3x3 window)
     assert np.all(wt == 0.0)  # lines, not points

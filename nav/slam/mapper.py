@@ -357,8 +357,7 @@ def surface_planes(
     window: int = 3,  # [cells] odd
     max_flatness: float = 0.3,  # [-]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Sub-cell wall lines for point-to-plane matching: for every cell, the line of the
-    occupied cell nearest to it.
+    """Sub-cell wall lines for point-to-plane matching: the line of every occupied cell.
 
     The endpoints of a wall scatter around its surface with the range noise; which of the
     cells they fall in stay occupied depends on the misses (a cell in front of the surface is
@@ -386,22 +385,25 @@ def surface_planes(
     Returns
     -------
     index
-        (H, W) int32: the column of ``table`` of the occupied cell nearest to each cell.
+        (H, W) int32: the column of ``table`` of each occupied cell, -1 elsewhere (the matcher
+        associates a point with the nearest occupied cell around its own).
     table
         (5, K) float32 per occupied cell: normal x, normal y [-], surface point x, y in W [m],
         tangent weight [-].
     """
     h, w = occupied.shape
     if not occupied.any():
-        return np.zeros((h, w), np.int32), np.zeros((5, 1), np.float32)
+        return np.full((h, w), -1, np.int32), np.zeros((5, 1), np.float32)
     a = window // 2
     iy, ix = np.nonzero(occupied)
     # window sums gathered at the occupied cells only (zero outside the grid)
-    mom = np.pad(moments, ((0, 0), (a, a), (a, a)))
     n_w = np.zeros((6, iy.size), np.float64)  # S0, S1x, S1y, S2xx, S2xy, S2yy
     for oy in range(-a, a + 1):
         for ox in range(-a, a + 1):
-            n, sx, sy, sxx, sxy, syy = mom[:, iy + a + oy, ix + a + ox].astype(np.float64)
+            yy, xx = iy + oy, ix + ox
+            inside = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
+            got = moments[:, np.clip(yy, 0, h - 1), np.clip(xx, 0, w - 1)]
+            n, sx, sy, sxx, sxy, syy = np.where(inside, got, 0.0).astype(np.float64)
             dx, dy = ox * resolution, oy * resolution
             n_w[0] += n
             n_w[1] += sx + dx * n
@@ -443,13 +445,6 @@ def surface_planes(
         move = line & (nxt >= 0)
         move[move] &= line[nxt[move]]
         src_k = np.where(move, nxt, src_k)
-    per_occ = per_occ[:, src_k]
-    # the nearest occupied cell of every cell (Voronoi labels, one label per occupied cell)
-    src = np.where(occupied, 0, 255).astype(np.uint8)
-    _, labels = cv2.distanceTransformWithLabels(
-        src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL
-    )
-    lab_occ = labels[iy, ix]  # raster order of the occupied cells, as np.nonzero
-    lut = np.zeros(int(labels.max()) + 1, np.int32)
-    lut[lab_occ] = np.arange(iy.size, dtype=np.int32)
-    return lut[labels], per_occ
+    index = np.full((h, w), -1, np.int32)
+    index[iy, ix] = np.arange(iy.size, dtype=np.int32)
+    return index, per_occ[:, src_k]

@@ -67,8 +67,8 @@ class DistanceMap:
     resolution: float
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
     _pyramid: dict = field(default_factory=dict, repr=False)
-    # sub-cell wall lines (mapper.surface_planes): (H, W) int32 index of each cell's nearest
-    # occupied cell into a (5, K) table (normal x, y; surface point x, y [m]; tangent weight)
+    # sub-cell wall lines (mapper.surface_planes): (H, W) int32 index of each occupied cell
+    # (-1 elsewhere) into a (5, K) table (normal x, y; surface point x, y [m]; tangent weight)
     planes: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
     @classmethod
@@ -266,7 +266,7 @@ def gauss_newton_level(
     return np.array([x, y, float(wrap_angle(th))]), hess, float(ssq), int(n_in), int(it)
 
 
-_NO_PLANES = (np.zeros((1, 1), np.int32), np.zeros((5, 1), np.float32))
+_NO_PLANES = (np.full((1, 1), -1, np.int32), np.zeros((5, 1), np.float32))
 
 
 def _gauss_newton_kernel(
@@ -281,6 +281,7 @@ def _gauss_newton_kernel(
     h, w = dist.shape
     co, so = math.cos(oyaw), math.sin(oyaw)
     inv = 1.0 / res
+    reach = int(math.ceil(trunc * inv))  # [cells] an occupied cell within trunc lies this close
     h00 = h01 = h02 = h11 = h12 = h22 = 0.0
     ssq = 0.0
     n_in = 0
@@ -305,7 +306,18 @@ def _gauss_newton_kernel(
                 icx, icy = int(cx), int(cy)
                 if not dist[icy, icx] < trunc:
                     continue
-                k = index[icy, icx]
+                # the occupied cell nearest to this cell (its centre; raster order on ties)
+                k = -1
+                best = math.inf
+                for jy in range(max(icy - reach, 0), min(icy + reach + 1, h)):
+                    for jx in range(max(icx - reach, 0), min(icx + reach + 1, w)):
+                        kk = index[jy, jx]
+                        d2 = (jy - icy) ** 2 + (jx - icx) ** 2
+                        if kk >= 0 and d2 < best:
+                            best = d2
+                            k = kk
+                if k < 0:
+                    continue
                 nx, ny = table[0, k], table[1, k]
                 ddx, ddy = qx - table[2, k], qy - table[3, k]
                 wt = table[4, k]
