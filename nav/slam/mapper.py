@@ -17,6 +17,7 @@ The grid grows in chunks when a scan reaches past its border.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -24,7 +25,10 @@ import numpy as np
 
 from maps.grid import OccupancyGrid
 from nav.msgs import LaserScan
-from nav.slam.matcher import DistanceMap, transform_points
+from nav.slam.matcher import HAVE_NUMBA, DistanceMap, transform_points
+
+if HAVE_NUMBA:
+    from numba import njit
 
 WALL = 0  # beam kind: hit a wall (an obstacle in the horizontal map)
 FLOOR_CEILING = 1  # beam kind: hit the floor or the ceiling (free space, not a wall)
@@ -106,6 +110,49 @@ class MapperConfig:
     subcell_planes: bool = True  # [-] match the finest level point-to-plane (surface_planes)
     plane_window: int = 3  # [cells] odd window over which endpoints fit a cell's wall line
     plane_max_flatness: float = 0.3  # [-] window eigenvalue ratio above it: not a line
+
+
+_NO_MOMENTS = np.zeros((6, 1, 1), np.float32)
+
+
+def _apply_scan(
+    log_odds, observed, moments, with_moments, mask, r0, c0, cells, res, miss, hit, lo, hi
+):  # fmt: skip  # noqa: ANN001, ANN202 (numba kernel; see LogOddsMapper.update)
+    """Add one scan's log-odds to the grid window at (row ``r0``, column ``c0``): ``miss``
+    where ``mask`` (the swept polygon, uint8) is set, ``hit`` instead in the cells of the wall
+    hits ``cells`` (M, 2) (continuous column, row of the whole grid; hits outside the window
+    are dropped), once per cell; clamp to [lo, hi]; mark the cells observed; and, when
+    ``with_moments``, add every hit's offset from its cell centre [m] to the cell's endpoint
+    moments (count, sums of dx, dy, dx^2, dx dy, dy^2). Compiled with numba when installed."""
+    mh, mw = mask.shape
+    for m in range(cells.shape[0]):
+        fx, fy = math.floor(cells[m, 0]), math.floor(cells[m, 1])
+        cx, cy = int(fx) - c0, int(fy) - r0
+        if not (0 <= cx < mw and 0 <= cy < mh):
+            continue
+        mask[cy, cx] = 2
+        if with_moments:
+            dx = (cells[m, 0] - fx - 0.5) * res
+            dy = (cells[m, 1] - fy - 0.5) * res
+            r, c = cy + r0, cx + c0
+            moments[0, r, c] += 1.0
+            moments[1, r, c] += dx
+            moments[2, r, c] += dy
+            moments[3, r, c] += dx * dx
+            moments[4, r, c] += dx * dy
+            moments[5, r, c] += dy * dy
+    for i in range(mh):
+        for j in range(mw):
+            v = mask[i, j]
+            if v == 0:
+                continue
+            x = log_odds[i + r0, j + c0] + (miss if v == 1 else hit)
+            log_odds[i + r0, j + c0] = min(max(x, lo), hi)
+            observed[i + r0, j + c0] = True
+
+
+if HAVE_NUMBA:
+    _apply_scan = njit(cache=True, nogil=True)(_apply_scan)
 
 
 def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
@@ -251,33 +298,14 @@ class LogOddsMapper:
         runs = _runs(hits)
         if runs:
             cv2.polylines(mask, [ends[a:b] for a, b in runs], False, 0, 1, cv2.LINE_8, _SHIFT)
-        upd = mask.astype(np.float32) * np.float32(self.config.log_odds_miss)
-        hc = np.floor(self._to_cells(q[hits])).astype(int) - np.array([c0, r0])
-        ok = (hc[:, 0] >= 0) & (hc[:, 0] < c1 - c0) & (hc[:, 1] >= 0) & (hc[:, 1] < r1 - r0)
-        hc = hc[ok]
-        upd[hc[:, 1], hc[:, 0]] = np.float32(self.config.log_odds_hit)
-        if self.moments is not None and hc.shape[0]:
-            self._add_moments(q[hits][ok], hc + np.array([c0, r0]))
-        win = self.log_odds[r0:r1, c0:c1]
-        win += upd
-        np.clip(win, self.config.log_odds_min, self.config.log_odds_max, out=win)
-        obs = self.observed[r0:r1, c0:c1]
-        obs |= mask.astype(bool)
-        obs[hc[:, 1], hc[:, 0]] = True
+        cells = self._to_cells(q[hits])  # (M, 2) continuous (column, row) of the wall hits
+        cfg = self.config
+        _apply_scan(
+            self.log_odds, self.observed, self.moments if self.moments is not None else _NO_MOMENTS,
+            self.moments is not None, mask, r0, c0, cells, float(self.resolution),
+            cfg.log_odds_miss, cfg.log_odds_hit, cfg.log_odds_min, cfg.log_odds_max,
+        )  # fmt: skip
         self.n_updates += 1
-
-    def _add_moments(self, q: np.ndarray, cells: np.ndarray) -> None:
-        """Accumulate the endpoint moments of wall hits ``q`` (N, 2) [m] in W, in their cells
-        ``cells`` (N, 2) (column, row) of the grid (every endpoint at its exact position)."""
-        assert self.moments is not None
-        rel = (self._to_cells(q) - cells - 0.5) * self.resolution
-        dx, dy = rel[:, 0], rel[:, 1]
-        flat = cells[:, 1] * self.log_odds.shape[1] + cells[:, 0]
-        uniq, inv = np.unique(flat, return_inverse=True)
-        sums = np.empty((6, uniq.size))
-        for i, wgt in enumerate((None, dx, dy, dx * dx, dx * dy, dy * dy)):
-            sums[i] = np.bincount(inv, wgt, uniq.size)
-        self.moments.reshape(6, -1)[:, uniq] += sums.astype(np.float32)
 
     def update_kinds(
         self,
@@ -396,21 +424,7 @@ def surface_planes(
         return np.full((h, w), -1, np.int32), np.zeros((5, 1), np.float32)
     a = window // 2
     iy, ix = np.nonzero(occupied)
-    # window sums gathered at the occupied cells only (zero outside the grid)
-    n_w = np.zeros((6, iy.size), np.float64)  # S0, S1x, S1y, S2xx, S2xy, S2yy
-    for oy in range(-a, a + 1):
-        for ox in range(-a, a + 1):
-            yy, xx = iy + oy, ix + ox
-            inside = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
-            got = moments[:, np.clip(yy, 0, h - 1), np.clip(xx, 0, w - 1)]
-            n, sx, sy, sxx, sxy, syy = np.where(inside, got, 0.0).astype(np.float64)
-            dx, dy = ox * resolution, oy * resolution
-            n_w[0] += n
-            n_w[1] += sx + dx * n
-            n_w[2] += sy + dy * n
-            n_w[3] += sxx + 2.0 * dx * sx + dx * dx * n
-            n_w[4] += sxy + dx * sy + dy * sx + dx * dy * n
-            n_w[5] += syy + 2.0 * dy * sy + dy * dy * n
+    n_w = _window_sums(moments, iy, ix, a, float(resolution))
     c0 = np.maximum(n_w[0], 1e-6)
     mx, my = n_w[1] / c0, n_w[2] / c0
     cxx = n_w[3] / c0 - mx * mx
@@ -434,17 +448,51 @@ def surface_planes(
     # a cell at the edge of a wall's band of endpoints sees a window cut off on one side
     # (centroid biased toward the band's interior side): take the line of the cell holding
     # its centroid instead, twice (a mean-shift toward the band's middle)
-    at = np.full((h, w), -1, np.intp)
-    at[iy, ix] = np.arange(iy.size)
+    index = np.full((h, w), -1, np.int32)
+    index[iy, ix] = np.arange(iy.size, dtype=np.int32)
     src_k = np.arange(iy.size)
     for _ in range(2):
         sx_ = np.floor((per_occ[2, src_k] - origin[0]) / resolution).astype(np.intp)
         sy_ = np.floor((per_occ[3, src_k] - origin[1]) / resolution).astype(np.intp)
         ok = (sx_ >= 0) & (sx_ < w) & (sy_ >= 0) & (sy_ < h)
-        nxt = np.where(ok, at[np.clip(sy_, 0, h - 1), np.clip(sx_, 0, w - 1)], -1)
+        nxt = np.where(ok, index[np.clip(sy_, 0, h - 1), np.clip(sx_, 0, w - 1)], -1)
         move = line & (nxt >= 0)
         move[move] &= line[nxt[move]]
         src_k = np.where(move, nxt, src_k)
-    index = np.full((h, w), -1, np.int32)
-    index[iy, ix] = np.arange(iy.size, dtype=np.int32)
     return index, per_occ[:, src_k]
+
+
+def _window_sums(
+    moments: np.ndarray, iy: np.ndarray, ix: np.ndarray, a: int, resolution: float
+) -> np.ndarray:
+    """(6, K) endpoint moments summed over the ``(2a+1)^2`` window around each of the K cells
+    (iy, ix), shifted to the window's centre cell (zero outside the grid): S0, S1x, S1y,
+    S2xx, S2xy, S2yy (see :func:`surface_planes`). Compiled with numba when installed."""
+    _, h, w = moments.shape
+    out = np.zeros((6, iy.shape[0]))
+    for k in range(iy.shape[0]):
+        for oy in range(-a, a + 1):
+            y = iy[k] + oy
+            if y < 0 or y >= h:
+                continue
+            dy = oy * resolution
+            for ox in range(-a, a + 1):
+                x = ix[k] + ox
+                if x < 0 or x >= w:
+                    continue
+                dx = ox * resolution
+                n = float(moments[0, y, x])
+                if n == 0.0:
+                    continue
+                sx, sy = float(moments[1, y, x]), float(moments[2, y, x])
+                out[0, k] += n
+                out[1, k] += sx + dx * n
+                out[2, k] += sy + dy * n
+                out[3, k] += moments[3, y, x] + 2.0 * dx * sx + dx * dx * n
+                out[4, k] += moments[4, y, x] + dx * sy + dy * sx + dx * dy * n
+                out[5, k] += moments[5, y, x] + 2.0 * dy * sy + dy * dy * n
+    return out
+
+
+if HAVE_NUMBA:
+    _window_sums = njit(cache=True, nogil=True)(_window_sums)
