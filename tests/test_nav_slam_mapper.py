@@ -107,3 +107,26 @@ def test_isolated_no_return_between_wall_returns_is_a_dropout() -> None:
     # a lone gap between walls: dropout (no clearing); a run of no-returns or the scan's edge:
     # open space
     assert list(kinds) == [WALL, INVALID, WALL, WALL, NO_RETURN, NO_RETURN, WALL, NO_RETURN]
+
+
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_hit_depth_puts_boundary_hits_in_the_wall_cell(direction: float) -> None:
+    # a wall surface exactly on the cell boundary x = 4.0, seen from either side, with the
+    # endpoints scattered +-2 cm around it: with half a cell of hit depth every hit lands in
+    # the wall cell (beyond the surface), none in the free cell in front of it
+    rng = np.random.default_rng(0)
+    sensor_x = 4.0 - 2.0 * direction
+    m0 = LogOddsMapper(CFG, origin_xy=(0.0, 0.0), size_m=(10.0, 10.0))
+    md = LogOddsMapper(
+        MapperConfig(resolution_m=0.1, no_return_clear_m=2.0, hit_depth_m=0.05),
+        origin_xy=(0.0, 0.0), size_m=(10.0, 10.0),
+    )  # fmt: skip
+    for _ in range(20):
+        r = 2.0 + rng.uniform(-0.02, 0.02, 5)
+        pts = np.stack([direction * r, np.linspace(-0.02, 0.02, 5)], axis=1)
+        for m in (m0, md):
+            m.update(np.array([sensor_x, 5.05, 0.0]), pts)
+    wall_x = 4.05 if direction > 0 else 3.95
+    front_x = 3.95 if direction > 0 else 4.05
+    assert _cell(md, wall_x, 5.05)[0] > 0.0 and _cell(md, front_x, 5.05)[0] <= 0.0
+    assert _cell(m0, front_x, 5.05)[0] > 0.0  # without it the front cell collects hits too

@@ -108,6 +108,7 @@ class MapperConfig:
     grow_chunk_m: float = 8.0  # [m] margin added when the grid grows
     distance_max_m: float = 1.0  # [m] clip of the matching distance field
     subcell_planes: bool = True  # [-] match the finest level point-to-plane (surface_planes)
+    hit_depth_m: float = 0.0  # [m] a hit marks the cell this far behind the endpoint (below)
     plane_window: int = 3  # [cells] odd window over which endpoints fit a cell's wall line
     plane_max_flatness: float = 0.3  # [-] window eigenvalue ratio above it: not a line
 
@@ -298,7 +299,15 @@ class LogOddsMapper:
         runs = _runs(hits)
         if runs:
             cv2.polylines(mask, [ends[a:b] for a, b in runs], False, 0, 1, cv2.LINE_8, _SHIFT)
-        cells = self._to_cells(q[hits])  # (M, 2) continuous (column, row) of the wall hits
+        # the wall hits' cells (M, 2) continuous (column, row); with ``hit_depth_m`` the cell
+        # the beam reaches that far beyond its endpoint: a surface on a cell boundary (or range
+        # noise around it) otherwise puts half the hits in the free cell in front of the wall
+        qh = q[hits]
+        depth = self.config.hit_depth_m
+        if depth > 0.0 and qh.shape[0]:
+            ray = qh - sensor
+            qh = qh + ray * (depth / np.maximum(np.hypot(ray[:, 0], ray[:, 1]), 1e-9))[:, None]
+        cells = self._to_cells(qh)
         cfg = self.config
         _apply_scan(
             self.log_odds, self.observed, self.moments if self.moments is not None else _NO_MOMENTS,

@@ -392,8 +392,11 @@ class SubmapSlam:
         return out
 
     def map_mapper(self, origin_xy: tuple[float, float], size_m: tuple[float, float]):
-        """An empty LogOddsMapper for the output map (no matching: no wall-line moments)."""
-        cfg = dataclasses.replace(self.config.mapper, subcell_planes=False)
+        """An empty LogOddsMapper for the output map: no wall-line moments (it is not matched
+        against), and each hit marks the cell half a cell behind its endpoint, so a wall's
+        surface cell, not the free cell in front of it, gets the hits scattered around it."""
+        res = self.config.mapper.resolution_m
+        cfg = dataclasses.replace(self.config.mapper, subcell_planes=False, hit_depth_m=0.5 * res)
         return LogOddsMapper(cfg, origin_xy, size_m)
 
     def build_map(self, poses: np.ndarray, progress: Callable[[int], None] | None = None):
