@@ -277,6 +277,14 @@ class LogOddsMapper:
         q = sensor + vec * scale[:, None]
         q = np.where(valid[:, None], q, sensor)  # invalid beams: polygon vertex at the sensor
         hits = valid & ~no_ret & ~free_only
+        depth = self.config.hit_depth_m
+        if depth > 0.0:
+            # a wall hit marks (and the swept polygon reaches) the point this far beyond its
+            # endpoint: a surface on a cell boundary, or range noise around it, otherwise puts
+            # half the hits in the free cell in front of the wall and keeps it out of the sweep
+            ray = q - sensor
+            push = np.where(hits, depth / np.maximum(np.hypot(ray[:, 0], ray[:, 1]), 1e-9), 0.0)
+            q = q + ray * push[:, None]
         lo = np.minimum(q.min(axis=0), sensor) - self.resolution
         hi = np.maximum(q.max(axis=0), sensor) + self.resolution
         self._ensure(lo, hi)
@@ -299,15 +307,7 @@ class LogOddsMapper:
         runs = _runs(hits)
         if runs:
             cv2.polylines(mask, [ends[a:b] for a, b in runs], False, 0, 1, cv2.LINE_8, _SHIFT)
-        # the wall hits' cells (M, 2) continuous (column, row); with ``hit_depth_m`` the cell
-        # the beam reaches that far beyond its endpoint: a surface on a cell boundary (or range
-        # noise around it) otherwise puts half the hits in the free cell in front of the wall
-        qh = q[hits]
-        depth = self.config.hit_depth_m
-        if depth > 0.0 and qh.shape[0]:
-            ray = qh - sensor
-            qh = qh + ray * (depth / np.maximum(np.hypot(ray[:, 0], ray[:, 1]), 1e-9))[:, None]
-        cells = self._to_cells(qh)
+        cells = self._to_cells(q[hits])  # (M, 2) continuous (column, row) of the wall hits
         cfg = self.config
         _apply_scan(
             self.log_odds, self.observed, self.moments if self.moments is not None else _NO_MOMENTS,
