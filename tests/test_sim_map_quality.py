@@ -1,0 +1,65 @@
+"""Map quality against the truth: known answers, and the coverage a mapper can reach."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from maps.floorplans import resolve_map
+from maps.grid import OccupancyGrid
+from maps.io import read_map
+from nav.slam.mapper import LogOddsMapper, MapperConfig
+from sim.map_quality import MapScorer
+from sim.raycast import RayCaster
+
+
+def test_scores_of_a_hand_made_map() -> None:
+    truth = np.zeros((10, 10))
+    truth[:, 0] = truth[:, -1] = truth[0, :] = truth[-1, :] = 100  # 8 x 8 free cells inside
+    t = OccupancyGrid.from_states(truth, 0.1)
+    built = np.full((10, 10), -1.0)
+    built[1:9, 1:5] = 0  # the left half seen free
+    built[1:9, 0] = 100  # its wall mapped
+    built[5, 7] = 100  # one wrong obstacle in the middle of the free space
+    q = MapScorer(t, np.array([0.25, 0.25])).score(OccupancyGrid.from_states(built, 0.1))
+    assert q.coverage == pytest.approx(32 / 64)
+    assert q.map_precision == pytest.approx(8 / 9)
+
+
+@pytest.fixture(scope="module")
+def office_scans():
+    """600 URG-04LX-like scans (683 beams, 240 deg, 5.6 m, 1 % range noise) from random known
+    poses in the office's reachable free space."""
+    truth = read_map(resolve_map("office")).grid
+    scorer = MapScorer(truth, np.array([1.0, 7.5]))
+    caster = RayCaster.from_grid(truth)
+    ang = np.linspace(-2.09, 2.09, 683)
+    rng = np.random.default_rng(0)
+    free = np.argwhere(scorer.reachable)
+    scans = []
+    for _ in range(600):
+        iy, ix = free[rng.integers(len(free))]
+        xy = truth.cell_to_world(np.array([ix, iy])) + rng.uniform(-0.02, 0.02, 2)
+        yaw = rng.uniform(-np.pi, np.pi)
+        c, s = np.cos(yaw), np.sin(yaw)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        r = caster.cast_scan(np.array([xy[0], xy[1], 1.0]), rot, np.cos(ang), np.sin(ang), 5.6)
+        none = ~np.isfinite(r)
+        r = np.where(none, 5.6, r)
+        r = np.where(none, r, r + rng.normal(0.0, 0.01, r.size) * np.maximum(r, 1.0))
+        pts = np.stack([r * np.cos(ang), r * np.sin(ang)], 1)
+        scans.append((np.array([xy[0], xy[1], yaw]), pts, none))
+    return scorer, scans
+
+
+@pytest.mark.parametrize(("depth", "lo", "hi"), [(0.0, 0.85, 0.94), (0.025, 0.95, 1.0)])
+def test_hit_depth_lifts_the_coverage_of_known_pose_mapping(office_scans, depth, lo, hi):
+    # the office's walls lie on cell boundaries: without the half-cell hit depth the walls
+    # grow a cell into the free space and the band in front of them stays unknown
+    scorer, scans = office_scans
+    m = LogOddsMapper(MapperConfig(subcell_planes=False, hit_depth_m=depth), (-1, -1), (25, 20))
+    for pose, pts, none in scans:
+        m.update(pose, pts, no_return_mask=none)
+    q = scorer.score(m.to_grid())
+    assert lo < q.coverage < hi
+    assert q.map_precision > 0.99 and q.map_recall > 0.99
