@@ -21,7 +21,9 @@ One decision:
    unknown samples.
 
 Exploration is done when :meth:`FrontierExplorer.next_goal` returns None: no reachable,
-non-blacklisted frontier remains.
+non-blacklisted frontier remains whose goal sees at least ``min_gain_m2`` of unknown area (both
+strategies; without it the vehicle chased the specks a noisy map leaves along walls until the
+battery ran low: docs/planning.md).
 """
 
 from __future__ import annotations
@@ -173,6 +175,10 @@ class FrontierExplorer:
     stale_gain_fraction
         Utility only: a goal whose visible unknown area has dropped below this fraction of
         its value when chosen is stale (seen on the way): choose again [-].
+    min_gain_m2
+        Both strategies: a frontier whose goal sees less unknown area than this is not worth
+        a trip (the unknown specks a noisy map leaves along walls and behind furniture); when
+        only such frontiers remain, exploration is complete [m^2].
     """
 
     robot_radius_m: float = 0.25  # [m]
@@ -189,6 +195,7 @@ class FrontierExplorer:
     turn_cost_m: float = 4.0  # [m] utility: path-cost equivalent of turning back
     keep_bonus: float = 1.3  # [-] utility: factor on the current goal's utility
     stale_gain_fraction: float = 0.3  # [-] utility: remaining gain below this: stale goal
+    min_gain_m2: float = 0.5  # [m^2] frontiers seeing less unknown area are explored
     blacklisted: list[np.ndarray] = field(default_factory=list)  # (2,) goals in W [m]
 
     def __post_init__(self) -> None:
@@ -286,14 +293,14 @@ class FrontierExplorer:
             costs.append(float(cost[yy[j], xx[j]]) * res)
         ok = [i for i, g in enumerate(goals) if g is not None]
         gains = np.zeros(len(base))
-        if ok and self.strategy == "utility":
+        if ok:
             pts = np.array([goals[i] for i in ok])
             gains[ok] = visible_unknown_area(grid, pts, self.sensor_range_m, self.n_gain_rays)
         out = []
         for i, fr in enumerate(base):
             gi = goals[i]
-            if gi is None:
-                out.append(fr)
+            if gi is None or gains[i] < self.min_gain_m2:
+                out.append(fr)  # no goal, or nothing worth the trip: not reachable as a goal
                 continue
             if self.strategy == "nearest":
                 util = -costs[i]

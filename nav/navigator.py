@@ -157,6 +157,7 @@ class SlamLocalizer:
         self.mapper = self.slam.map_mapper((x0 - 10.0, y0 - 10.0), (20.0, 20.0))
         self.map_period_s = map_period_s
         self.map_error_std = np.asarray(map_error_std, dtype=float)  # (3,) submap error std
+        self.max_step_m = 5.0  # [m] filter motion between two scans beyond this: diverged
         self._prev_prior: np.ndarray | None = None
         self._optimizations = 0
         self._grid: OccupancyGrid | None = None
@@ -168,8 +169,16 @@ class SlamLocalizer:
     ) -> ScanMatch | None:
         """Add the scan to the SLAM; its pose and covariance (None for the first scan or a
         failed match), after mapping it."""
+        prior = np.asarray(prior, dtype=float)
         odom = None if self._prev_prior is None else relative_pose(self._prev_prior, prior)
-        self._prev_prior = np.asarray(prior, dtype=float).copy()
+        if odom is not None and not (
+            np.all(np.isfinite(odom)) and math.hypot(odom[0], odom[1]) <= self.max_step_m
+        ):
+            # the filter's motion between two scans is not physical (it has diverged): do not
+            # map the scan there; without pose updates the filter turns unhealthy and the
+            # mission lands, instead of a map growing to the diverged pose
+            return None
+        self._prev_prior = prior.copy()
         pose = self.slam.add_scan(stamp, points_xy, kinds, odom)
         self._stamp = stamp
         if self.slam.n_optimizations != self._optimizations:

@@ -3,7 +3,10 @@
 The built map and the true floorplan may have different grids (origin, size, even yaw); every
 comparison looks the built map up at the world positions of the true cells' centres.
 
-- *Reachable free area*: true free cells connected (4-neighbours) to the start cell.
+- *Reachable free area*: the true free cells the vehicle's body can reach from the start: the
+  union of the discs of ``robot_radius_m`` centred at the free cells where such a disc fits
+  and that connect (4-neighbours) to the start (a gap narrower than the vehicle, behind a desk,
+  is free but not reachable). With radius 0: the free cells 4-connected to the start cell.
 - ``coverage``: fraction of the reachable free area that the built map marks free.
 - ``map_precision``: fraction of the built map's occupied cells lying within one cell of a
   true occupied cell.
@@ -13,6 +16,7 @@ comparison looks the built map up at the world positions of the true cells' cent
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -24,14 +28,30 @@ _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 _BOX = np.ones((3, 3), np.uint8)
 
 
-def reachable_free(truth: OccupancyGrid, start_xy: np.ndarray) -> np.ndarray:
-    """(H, W) bool true free cells 4-connected to the cell at ``start_xy`` (2,) [m]."""
-    free = truth.free_mask().astype(np.uint8)
-    _, labels = cv2.connectedComponents(free, connectivity=4)
+def reachable_free(
+    truth: OccupancyGrid,
+    start_xy: np.ndarray,
+    robot_radius_m: float = 0.0,  # [m]
+) -> np.ndarray:
+    """(H, W) bool true free cells the vehicle's disc reaches from ``start_xy`` (2,) [m]
+    (module docstring); the disc fits where a cell centre is farther than the radius from
+    every non-free cell centre. The start itself must be such a centre (it is where the
+    vehicle stands); otherwise nothing is reachable."""
+    free = truth.free_mask()
+    fit = free
+    if robot_radius_m > 0.0:
+        dist = cv2.distanceTransform(free.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        fit = dist * truth.resolution > robot_radius_m
+    _, labels = cv2.connectedComponents(fit.astype(np.uint8), connectivity=4)
     ix, iy = truth.world_to_cell(np.asarray(start_xy, dtype=float))
-    if not truth.in_bounds(np.array([ix, iy])) or not free[iy, ix]:
+    if not truth.in_bounds(np.array([ix, iy])) or not fit[iy, ix]:
         return np.zeros(free.shape, bool)
-    return labels == labels[iy, ix]
+    centres = labels == labels[iy, ix]
+    if robot_radius_m <= 0.0:
+        return centres
+    r = int(math.ceil(robot_radius_m / truth.resolution))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    return cv2.dilate(centres.astype(np.uint8), disc).astype(bool) & free
 
 
 def _states_at_true_cells(built: OccupancyGrid, truth: OccupancyGrid) -> np.ndarray:
@@ -59,11 +79,16 @@ class MapScorer:
         The true floorplan.
     start_xy
         (2,) start position [m]: defines the reachable free area.
+    robot_radius_m
+        Vehicle radius [m]: the reachable free area is what its body can reach (0: every free
+        cell connected to the start).
     """
 
-    def __init__(self, truth: OccupancyGrid, start_xy: np.ndarray) -> None:
+    def __init__(
+        self, truth: OccupancyGrid, start_xy: np.ndarray, robot_radius_m: float = 0.0
+    ) -> None:
         self.truth = truth
-        self.reachable = reachable_free(truth, start_xy)
+        self.reachable = reachable_free(truth, start_xy, robot_radius_m)
         occ = truth.occupied_mask()
         near_reach = cv2.dilate(self.reachable.astype(np.uint8), _CROSS).astype(bool)
         self.boundary_walls = occ & near_reach  # walls bordering the reachable area

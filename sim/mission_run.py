@@ -93,7 +93,8 @@ class MissionRun:
         self.sim = build_simulation(map_file, start, task, cfg, subscribers, task_factories)
         self.faults = list(faults)
         self.monitor = install_faults(self.sim, self.faults)
-        self.scorer = MapScorer(map_file.grid, np.array(start[:2]))
+        radius = PlanningConfig().robot_radius_m  # [m] the body the area is reached by
+        self.scorer = MapScorer(map_file.grid, np.array(start[:2]), radius)
         self.coverage = CoverageProbe(self.scorer)
         if cfg.localization == "slam":
             self.sim.hooks.append(self.coverage)

@@ -130,3 +130,21 @@ def test_hit_depth_puts_boundary_hits_in_the_wall_cell(direction: float) -> None
     front_x = 3.95 if direction > 0 else 4.05
     assert _cell(md, wall_x, 5.05)[0] > 0.0 and _cell(md, front_x, 5.05)[0] <= 0.0
     assert _cell(m0, front_x, 5.05)[0] > 0.0  # without it the front cell collects hits too
+
+
+def test_slam_localizer_does_not_map_a_diverged_filter_motion() -> None:
+    from nav.navigator import SlamLocalizer
+
+    # a room scan (walls 2 m around); the second prior jumps 500 km (a diverged filter)
+    ang = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+    r = 2.0 / np.maximum(np.abs(np.cos(ang)), np.abs(np.sin(ang)))
+    pts = np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
+    kinds = np.full(len(ang), WALL, np.int8)
+    loc = SlamLocalizer(np.array([0.0, 0.0, 0.0]))
+    loc.localize(pts, kinds, np.array([0.0, 0.0, 0.0]), 0.0)
+    shape = loc.mapper.log_odds.shape
+    assert loc.localize(pts, kinds, np.array([5e5, 0.0, 0.0]), 0.1) is None
+    assert loc.mapper.log_odds.shape == shape and len(loc.slam.local) == 1
+    # a physical step is still mapped and matched
+    assert loc.localize(pts, kinds, np.array([0.05, 0.0, 0.0]), 0.2) is not None
+    assert len(loc.slam.local) == 2

@@ -63,3 +63,20 @@ def test_hit_depth_lifts_the_coverage_of_known_pose_mapping(office_scans, depth,
     q = scorer.score(m.to_grid())
     assert lo < q.coverage < hi
     assert q.map_precision > 0.99 and q.map_recall > 0.99
+
+
+def test_reachable_area_is_what_the_vehicle_body_reaches() -> None:
+    # a 3 x 2 m room (0.05 m cells) with a 0.3 m wide, 0.5 m deep slot in its top wall: free,
+    # 4-connected to the start, but too narrow for a 0.25 m radius vehicle
+    s = np.zeros((52, 72))
+    s[:2, :] = s[-12:, :] = 100
+    s[:, :2] = s[:, -2:] = 100
+    s[-12:-2, 30:36] = 0  # the slot: rows 40..49, columns 30..35
+    t = OccupancyGrid.from_states(s, 0.05)
+    everything = MapScorer(t, np.array([0.5, 0.5]))
+    body = MapScorer(t, np.array([0.5, 0.5]), robot_radius_m=0.25)
+    assert everything.reachable[45, 32] and not body.reachable[45, 32]
+    assert everything.n_reachable == 68 * 38 + 10 * 6
+    # the room itself is reached up to its walls, corners aside (disc sweep: 4 (1 - pi/4) r^2)
+    corners = 4 * (1 - np.pi / 4) * 0.25**2 / 0.05**2
+    assert body.n_reachable == pytest.approx(68 * 38 - corners, abs=12)
