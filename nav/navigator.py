@@ -148,12 +148,9 @@ class SlamLocalizer:
         # submaps of 2 x 60 scans (12 s at 10 Hz): each switch to a younger submap adds a
         # random step to the front end's drift; with 2 x 40 the office loop's front end
         # drifted 19.6 cm / 16.5 mrad, with 2 x 60 5.3 cm / 7.8 mrad (docs/slam.md)
-        # the filter's motion between two scans is good to centimetres: a match 0.3 m or
-        # 0.1 rad away from it is an alias of repeated structure (docs/slam.md)
         cfg = config or SlamConfig(resolution_m=resolution_m, max_range_m=max_range_m,
                                    match_max_range_m=max_range_m, refresh_every=2,
-                                   scans_per_submap=60, odom_gate_m=0.3,
-                                   odom_gate_rad=0.1)  # fmt: skip
+                                   scans_per_submap=60)  # fmt: skip
         self.start_pose = np.asarray(start_pose, dtype=float)
         self.slam = SubmapSlam(cfg, self.start_pose)
         x0, y0 = self.start_pose[:2]

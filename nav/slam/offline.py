@@ -52,8 +52,6 @@ class SlamConfig:
     recovery_linear_m: float = 1.1  # [m] is also tried with a correlative search of this
     recovery_angular_rad: float = 0.6  # [rad] half-width around the last pose (zero motion)
     recovery_margin: float = 0.1  # [-] the search result must beat the local one by this score
-    odom_gate_m: float = 0.0  # [m] with odometry: a match this far from its prediction ...
-    odom_gate_rad: float = 0.0  # [rad] ... or turned this much from it is an alias (0: off)
     node_min_distance_m: float = 0.3  # [m] motion that makes a scan a pose-graph node ...
     node_min_angle_rad: float = 0.1  # [rad] ... or this rotation
     local_sigma: tuple[float, float, float] = (0.02, 0.02, 0.005)  # [m, m, rad] front-end edges
@@ -161,7 +159,6 @@ class SubmapSlam:
         self.n_loops_gated = 0  # loop matches rejected by the drift gate
         self.n_failures = 0
         self.n_recoveries = 0
-        self.n_odom_rejections = 0  # matches rejected by the odometry gate
         self.n_optimizations = 0  # pose-graph optimizations so far (the map is rebuilt after)
         self.last_match: ScanMatch | None = None  # front-end match of the latest scan (None:
         # the first scan, or the match failed and the prior was kept)
@@ -257,13 +254,6 @@ class SubmapSlam:
                 )
                 if m2.score > m.score + cfg.recovery_margin or not m.converged:
                     m = m2
-            if odom_delta is not None and cfg.odom_gate_m > 0 and m.converged:
-                # repeated structure (identical rack bays, doors) matches as well one bay
-                # away: with a good motion prediction, a far jump is an alias, not a fix
-                off = relative_pose(prior, m.pose)
-                if np.hypot(off[0], off[1]) > cfg.odom_gate_m or abs(off[2]) > cfg.odom_gate_rad:
-                    m = dataclasses.replace(m, converged=False)
-                    self.n_odom_rejections += 1
             if m.converged and m.inlier_fraction > 0.3:
                 pose = m.pose
                 self.last_match = m
