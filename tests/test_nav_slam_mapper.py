@@ -118,7 +118,8 @@ def test_hit_depth_puts_boundary_hits_in_the_wall_cell(direction: float) -> None
     sensor_x = 4.0 - 2.0 * direction
     m0 = LogOddsMapper(CFG, origin_xy=(0.0, 0.0), size_m=(10.0, 10.0))
     md = LogOddsMapper(
-        MapperConfig(resolution_m=0.1, no_return_clear_m=2.0, hit_depth_m=0.05),
+        MapperConfig(resolution_m=0.1, no_return_clear_m=2.0, hit_depth_m=0.05,
+                     subcell_planes=False),
         origin_xy=(0.0, 0.0), size_m=(10.0, 10.0),
     )  # fmt: skip
     for _ in range(20):
@@ -130,6 +131,8 @@ def test_hit_depth_puts_boundary_hits_in_the_wall_cell(direction: float) -> None
     front_x = 3.95 if direction > 0 else 4.05
     assert _cell(md, wall_x, 5.05)[0] > 0.0 and _cell(md, front_x, 5.05)[0] <= 0.0
     assert _cell(m0, front_x, 5.05)[0] > 0.0  # without it the front cell collects hits too
+    with pytest.raises(ValueError, match="wall lines"):  # matching needs the true endpoints
+        LogOddsMapper(MapperConfig(hit_depth_m=0.05))
 
 
 def test_slam_localizer_does_not_map_a_diverged_filter_motion() -> None:

@@ -183,6 +183,9 @@ class LogOddsMapper:
         size_m: tuple[float, float] = (10.0, 10.0),
     ) -> None:
         self.config = config or MapperConfig()
+        if self.config.subcell_planes and self.config.hit_depth_m > 0.0:
+            raise ValueError("MapperConfig: the wall lines (subcell_planes) need the endpoints "
+                             "where they are: use hit_depth_m only without them")  # fmt: skip
         res = self.config.resolution_m
         w = max(1, int(np.ceil(size_m[0] / res)))
         h = max(1, int(np.ceil(size_m[1] / res)))
@@ -256,6 +259,10 @@ class LogOddsMapper:
             (n,) bool, beams without a return: free space only, up to the clearing limit.
         free_only_mask
             (n,) bool, beams that hit the floor or ceiling: free space only, no obstacle.
+
+        Wall hits mark their endpoint's cell (``hit_depth_m`` farther along the beam when set,
+        and the free polygon reaches that far too); every cell of the polygon but its edges
+        between neighbouring hits gets a miss, once.
         """
         pts = np.asarray(points_body_xy, dtype=float)
         n = pts.shape[0]
