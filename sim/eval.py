@@ -472,37 +472,33 @@ def evaluate(
 
 
 def _run_all(todo: list[RunSpec], n_workers: int) -> Iterable[RunResult]:
-    """Results as runs finish. A dead worker process breaks the pool: the runs it took down
-    are retried alone, one process each; the one that dies alone is recorded as failed."""
-    if not todo:
-        return
-    suspects: list[RunSpec] = []
-    pool = ProcessPoolExecutor(n_workers, initializer=_worker_init)
-    futures: dict[Future, RunSpec] = {pool.submit(run_one, s): s for s in todo}
+    """Results as runs finish, up to ``n_workers`` at a time, each run in a process of its
+    own forked from this one: OMPL's random generator is process-wide and takes its seed only
+    once, so a fresh process per run gives what ``quadnav explore|goto --seed`` gives alone
+    (reusing a worker would continue the previous run's stream), and a process that dies
+    takes down its own run only, recorded as failed."""
+    queue = list(todo)
+    active: dict[Future, tuple[ProcessPoolExecutor, RunSpec]] = {}
     try:
-        pending = set(futures)
-        while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+        while queue or active:
+            while queue and len(active) < n_workers:
+                spec = queue.pop(0)
+                pool = ProcessPoolExecutor(1, initializer=_worker_init)
+                active[pool.submit(run_one, spec)] = (pool, spec)
+            finished, _ = wait(set(active), return_when=FIRST_COMPLETED)
             for f in finished:
+                pool, spec = active.pop(f)
+                pool.shutdown(wait=True)
                 try:
                     yield f.result()
                 except BrokenProcessPool:
-                    suspects.append(futures[f])
+                    died = "worker process died (killed or out of memory)"
+                    yield RunResult(spec.map_name, spec.seed, faults_text(spec.faults),
+                                    failure=died)  # fmt: skip
     except BaseException:
-        _stop(pool)
+        for pool, _ in active.values():
+            _stop(pool)
         raise
-    pool.shutdown(wait=True)
-    for spec in suspects:
-        yield _run_isolated(spec)
-
-
-def _run_isolated(spec: RunSpec) -> RunResult:
-    with ProcessPoolExecutor(1, initializer=_worker_init) as pool:
-        try:
-            return pool.submit(run_one, spec).result()
-        except BrokenProcessPool:
-            return RunResult(spec.map_name, spec.seed, faults_text(spec.faults),
-                             failure="worker process died (killed or out of memory)")  # fmt: skip
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:
