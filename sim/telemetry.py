@@ -69,16 +69,21 @@ class ReplayWriter:
     """Collects frames and map snapshots in memory-light arrays and writes ``replay.npz``.
 
     Fixed-size fields go into preallocated growing arrays; ragged ones (scan points, paths)
-    are concatenated with offsets. Nothing per-tick is kept as a Python object.
+    are concatenated with offsets. Nothing per-tick is kept as a Python object. Map snapshots
+    are kept as 8-bit probabilities (255 = unknown: what the viewer's texture shows), and at
+    most ``max_maps`` of them: beyond that every other one is dropped and the interval
+    between kept snapshots doubles, so a long flight's replay stays bounded.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, max_maps: int = 300) -> None:
+        self.max_maps = max_maps
+        self._map_interval_s = 0.0  # [s] minimum spacing of kept snapshots
         self._cols: dict[str, list[np.ndarray]] = {k: [] for k in _SCALARS + _VECTORS}
         self._ragged: dict[str, list[np.ndarray]] = {k: [] for k in _RAGGED}
         self._modes: list[str] = []
         self._health: list[bool] = []
         self._gates: list[str] = []
-        self._maps: list[MapSnapshot] = []
+        self._maps: list[tuple[float, np.ndarray, np.ndarray]] = []  # stamp, uint8 grid, meta
 
     def publish(self, frame: Frame) -> None:
         """Record one frame."""
@@ -92,7 +97,15 @@ class ReplayWriter:
 
     def publish_map(self, snapshot: MapSnapshot) -> None:
         """Record a map snapshot (call only when the map changed)."""
-        self._maps.append(snapshot)
+        if self._maps and snapshot.stamp - self._maps[-1][0] < self._map_interval_s:
+            return
+        g = snapshot.grid
+        p = g.prob
+        q = np.where(np.isnan(p), 255, np.round(np.nan_to_num(p) * 254.0)).astype(np.uint8)
+        self._maps.append((float(snapshot.stamp), q, np.array([g.resolution, *g.origin])))
+        if len(self._maps) > self.max_maps:
+            self._maps = self._maps[::2]
+            self._map_interval_s = max(2.0 * self._map_interval_s, 1.0)
 
     def __len__(self) -> int:
         return len(self._modes)
@@ -111,10 +124,10 @@ class ReplayWriter:
         out["mode"] = np.array(self._modes, dtype=str)
         out["ekf_healthy"] = np.array(self._health, dtype=bool)
         out["gate_counts"] = np.array(self._gates, dtype=str)
-        out["map_stamps"] = np.array([m.stamp for m in self._maps], dtype=float)
-        for i, m in enumerate(self._maps):
-            out[f"map_{i}_prob"] = m.grid.prob
-            out[f"map_{i}_meta"] = np.array([m.grid.resolution, *m.grid.origin])
+        out["map_stamps"] = np.array([m[0] for m in self._maps], dtype=float)
+        for i, (_, q, meta) in enumerate(self._maps):
+            out[f"map_{i}_p8"] = q
+            out[f"map_{i}_meta"] = meta
         np.savez_compressed(path, **out)
 
 
@@ -160,7 +173,10 @@ class Replay:
         if idx < 0:
             return None
         meta = self._d[f"map_{idx}_meta"]
-        grid = OccupancyGrid(
-            self._d[f"map_{idx}_prob"], float(meta[0]), (meta[1], meta[2], meta[3])
-        )
+        if f"map_{idx}_p8" in self._d:
+            q = self._d[f"map_{idx}_p8"]
+            prob = np.where(q == 255, np.nan, q / np.float32(254.0)).astype(np.float32)
+        else:  # replays written before 2026-12-13 hold float probabilities
+            prob = self._d[f"map_{idx}_prob"]
+        grid = OccupancyGrid(prob, float(meta[0]), (meta[1], meta[2], meta[3]))
         return MapSnapshot(float(stamps[idx]), grid)

@@ -54,3 +54,18 @@ def test_not_a_replay(tmp_path):
     p.write_text("garbage")
     with pytest.raises(BadInputError, match="replay"):
         Replay(p)
+
+
+def test_replay_maps_are_8_bit_and_bounded(tmp_path):
+    w = ReplayWriter(max_maps=4)
+    prob = np.array([[0.0, 0.3, 1.0], [np.nan, 0.5, 0.9]], np.float32)
+    for i in range(20):  # 1 Hz snapshots for 20 s
+        w.publish_map(MapSnapshot(float(i), OccupancyGrid(prob, 0.1)))
+    w.write(tmp_path / "replay.npz")
+    r = Replay(tmp_path / "replay.npz")
+    stamps = r._d["map_stamps"]
+    assert len(stamps) <= 4 and stamps[0] == 0.0 and stamps[-1] >= 12.0  # thinned, spans the run
+    snap = r.map_at(19.5)
+    assert snap is not None
+    np.testing.assert_array_equal(np.isnan(snap.grid.prob), np.isnan(prob))
+    np.testing.assert_allclose(snap.grid.prob[~np.isnan(prob)], prob[~np.isnan(prob)], atol=0.002)
