@@ -107,6 +107,9 @@ class WaypointTask:
         return np.vstack([position, np.asarray(self.waypoints, dtype=float)])
 
 
+HOME_APPROACH_M = 0.6  # [m] the way home may end this far from home, then fly straight in
+
+
 @dataclass(frozen=True)
 class PlanningConfig:
     """How goal-directed tasks plan on the flight software's map."""
@@ -158,13 +161,42 @@ class _PlanningTask:
         return len(xy) >= 2 and not cs.path_is_free(xy)
 
     def plan_home(self, position: np.ndarray, home: np.ndarray) -> np.ndarray:
-        """(n, 2) a path from ``position`` back to ``home`` on the last map [m]."""
+        """(n, 2) a path from ``position`` back to ``home`` on the last map [m]: planned with
+        the safety margin, else with the thinner check margin. Home is where the vehicle took
+        off, so it is free even when the map puts it in the margin of clutter or next to the
+        unknown wedge the laser never saw behind the take-off: the plan then ends at the free
+        cell nearest to home (within ``HOME_APPROACH_M``) and the last leg flies straight home.
+
+        Raises
+        ------
+        MissionError
+            When no path is found (the mission then lands where it is: a straight line home
+            would cross whatever the planner could not get around).
+        """
         if self._grid is None:
-            return np.vstack([position[:2], home[:2]])
-        try:
-            return self._plan(self._grid, position, home)
-        except MissionError:
-            return np.vstack([position[:2], home[:2]])
+            raise MissionError("no map to plan the way home on")
+        cfg = self.planning
+        reason = "no free space near home"
+        for margin in (cfg.margin_m, cfg.check_margin_m):
+            planner = (
+                self._planner_for(self._grid)
+                if margin == cfg.margin_m
+                else Planner(self._grid, cfg.robot_radius_m, margin, seed=0)
+            )
+            cs = planner.cspace
+            goal = np.array(home[:2], dtype=float)
+            cx, cy = (int(v) for v in np.floor(cs.to_grid(goal)))
+            approach = 0 <= cx < cs.width and 0 <= cy < cs.height and bool(cs.blocked[cy, cx])
+            try:
+                if approach:
+                    ex, ey = cs.nearest_free_cell((cx, cy), HOME_APPROACH_M / cs.grid.resolution)
+                    goal = cs.to_world(np.array([ex + 0.5, ey + 0.5]))
+                path = planner.plan(position[:2], goal, cfg.plan_effort)
+            except MissionError as exc:
+                reason = str(exc)
+                continue
+            return np.vstack([path, home[:2]]) if approach else path
+        raise MissionError(f"no path home: {reason}")
 
 
 class GotoTask(_PlanningTask):
@@ -500,7 +532,11 @@ class Mission:
         path = np.vstack([self._cruise_point(est.position), self._cruise_point(self.home)])
         planner = getattr(self.task, "plan_home", None)
         if planner is not None:
-            path = planner(est.position, self.home)
+            try:
+                path = planner(est.position, self.home)
+            except MissionError as exc:
+                self._hover_then_land(t, est, str(exc))
+                return
             path = np.column_stack([path[:, :2], np.full(len(path), self._cruise_z)])
         self._follow(t, est, path)
         self._enter(Mode.RETURN_HOME, t)

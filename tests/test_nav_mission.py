@@ -147,3 +147,41 @@ def _fly_from(m: Mission, t: float, pos: np.ndarray, duration: float) -> list[Mo
         t += 0.01
     modes.append(m.mode)
     return modes
+
+
+def _walled_room():  # noqa: ANN202
+    """A 6 x 4 m room (0.05 m cells) split by a wall at x = 3 m with a door at y = 3..3.8 m;
+    home (1.0, 1.0) sits 0.05 m beside an unknown patch the laser never saw."""
+    from maps.grid import OccupancyGrid
+
+    s = np.zeros((80, 120))
+    s[:2, :] = s[-2:, :] = 100
+    s[:, :2] = s[:, -2:] = 100
+    s[:, 59:61] = 100
+    s[60:76, 59:61] = 0  # the door
+    s[14:19, 12:19] = -1  # unknown: x 0.60-0.95 m, y 0.70-0.95 m
+    return OccupancyGrid.from_states(s, 0.05)
+
+
+def test_the_way_home_is_planned_around_walls_and_ends_at_home() -> None:
+    from nav.mission import GotoTask
+    from nav.planning import ConfigurationSpace
+
+    grid = _walled_room()
+    task = GotoTask(np.array([5.0, 1.0, 1.0]))
+    task._planner_for(grid)  # the task has planned on this map
+    home = np.array([1.0, 1.0, 0.0])
+    path = task.plan_home(np.array([5.0, 1.0, 1.0]), home)
+    np.testing.assert_allclose(path[-1], home[:2])
+    assert path[:, 1].max() > 3.0  # through the door, not straight through the wall
+    # every leg but the last short approach is in the planner's free space
+    cs = ConfigurationSpace(grid, task.planning.robot_radius_m, task.planning.check_margin_m)
+    assert cs.path_is_free(path[:-1])
+    assert np.hypot(*(path[-1] - path[-2])) <= 0.6 + 1e-9
+    # no way home at all: a mission error (the mission lands where it is), not a straight line
+    shut = _walled_room()
+    shut.prob[60:76, 59:61] = 1.0
+    task2 = GotoTask(np.array([5.0, 1.0, 1.0]))
+    task2._planner_for(shut)
+    with pytest.raises(MissionError, match="no path home"):
+        task2.plan_home(np.array([5.0, 1.0, 1.0]), home)
