@@ -70,6 +70,10 @@ class Localizer(Protocol):
         """The map localized against."""
         ...
 
+    def finish(self) -> None:
+        """The flight is over (landed): settle the map (a final optimization for SLAM)."""
+        ...
+
 
 class MapLocalizer:
     """Localization on a known floorplan: match each scan against its signed distance field.
@@ -109,6 +113,9 @@ class MapLocalizer:
     def map(self) -> OccupancyGrid:
         """The floorplan."""
         return self._grid
+
+    def finish(self) -> None:
+        """Nothing to settle: the floorplan is fixed."""
 
 
 def signed_surface_distance(grid: OccupancyGrid, max_distance_m: float = 1.0) -> DistanceMap:
@@ -201,6 +208,17 @@ class SlamLocalizer:
             self._grid = self.mapper.to_grid()
             self._grid_stamp = self._stamp
         return self._grid
+
+    def finish(self) -> None:
+        """Landed: optimize the pose graph with every loop closure found (they are applied
+        in batches during the flight) and rebuild the map from the optimized poses, as the
+        map of record (what the run writes out)."""
+        if not self.slam.node_ids:
+            return
+        self.slam.optimize()
+        self._optimizations = self.slam.n_optimizations
+        self.mapper = self.slam.build_map(self.slam.poses())
+        self._grid = None
 
 
 class Navigator:
@@ -326,3 +344,7 @@ class Navigator:
     def map(self) -> OccupancyGrid:
         """The map the flight software uses (floorplan or SLAM map)."""
         return self.localizer.map()
+
+    def finish(self) -> None:
+        """The mission is over (landed): settle the map (see ``Localizer.finish``)."""
+        self.localizer.finish()

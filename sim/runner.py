@@ -186,6 +186,7 @@ class Simulation:
         self._setpoint: Setpoint | None = None
         self._armed = False
         self._in_contact = False
+        self._settled = False  # navigator.finish() done (after the mission finished)
         self._last_map_stamp = -math.inf
         self._last_map_obj: OccupancyGrid | None = None
         self._last_pos = vehicle.position
@@ -204,6 +205,9 @@ class Simulation:
             self.step()
             if stop_when_finished and self.mission.finished:
                 break
+        if stop_when_finished and self.mission.finished and not self._settled:
+            self.navigator.finish()  # landed: the flight software settles its map
+            self._settled = True
         rec = self.record
         rec.sim_time_s = self.time_s
         rec.wall_time_s += time.perf_counter() - wall0
