@@ -63,6 +63,7 @@ class EkfConfig:
     max_consecutive_rejections: int = 10  # [-] more rejections in a row: sensor unhealthy
     inflate_after_rejections: int = 3  # [-] this many rejections in a row: fading memory (0: off)
     inflation_factor: float = 4.0  # [-] P is multiplied by this at each further rejection
+    max_inflation: float = 256.0  # [-] ... up to this in all per run of rejections (std x16)
     inflate_sensors: tuple[str, ...] = ("pose",)  # sensors trusted over a diverging prediction
     compass_timeout: float = 1.0  # [s] no usable compass reading for this long: unhealthy
     altimeter_timeout: float = 1.0  # [s] same for the altimeter (out of range counts as usable)
@@ -544,11 +545,18 @@ class ErrorStateEkf:
         never recovers. From the ``inflate_after_rejections``-th rejection in a row on, ``P``
         is multiplied by ``inflation_factor`` (the fading-memory filter, Fagin 1964 /
         Sorenson & Sacks 1971: P' = alpha P keeps the correlations, so the accepted update
-        also corrects velocity and biases), until a measurement passes the gate again.
+        also corrects velocity and biases), until a measurement passes the gate again or the
+        run's total inflation reaches ``max_inflation``.
         """
         cfg = self.config
         n = cfg.inflate_after_rejections
-        if n > 0 and sensor in cfg.inflate_sensors and consecutive >= n:
+        if n <= 0 or sensor not in cfg.inflate_sensors or consecutive < n:
+            return
+        # the first inflation of a run of rejections starts the count; bounded, because an
+        # unbounded P (4^k after k rejections) takes the attitude block with it, past what
+        # the linearisation holds: a filter fed aliased poses then diverged by kilometres
+        done = cfg.inflation_factor ** (consecutive - n)
+        if done * cfg.inflation_factor <= cfg.max_inflation:
             self._P = self._P * cfg.inflation_factor
 
     # ------------------------------------------------------------------ outputs

@@ -429,3 +429,29 @@ def test_field_constant_matches_the_compass_convention() -> None:
     r = em.quat_to_matrix(em.quat_from_euler(0.0, 0.0, 0.5 * math.pi))
     b = r.T @ FIELD_W
     assert b[0] == pytest.approx(20.0) and abs(b[1]) < 1e-12
+
+
+def test_fading_memory_is_bounded_over_a_long_run_of_rejections() -> None:
+    # aliased poses 20 m off for 3 s in a row (a front end locked onto the wrong rack bay):
+    # P grows by 4x per rejection from the 3rd on, but by at most max_inflation in all, so
+    # the filter never grows uncertain enough to take the alias (unbounded, it did)
+    for cap, takes_alias in ((EkfConfig().max_inflation, False), (1e30, True)):
+        config = EkfConfig(max_consecutive_rejections=100, max_inflation=cap)
+        flight = synthetic_flight(5, 6.0, config)
+        ekf = start_filter(flight, config, initial_covariance(), None)
+        worst = 0.0
+        for k in range(1, len(flight.imu)):
+            ekf.add_imu(flight.imu[k])
+            if k in flight.compass:
+                ekf.add_compass(flight.compass[k])
+            if k in flight.altimeter:
+                ekf.add_range(flight.altimeter[k])
+            if k in flight.pose:
+                m = flight.pose[k]
+                if 200 <= k < 800:
+                    m = PoseMeasurement(m.stamp, m.pose + np.array([20.0, 0.0, 0.0]),
+                                        m.covariance)  # fmt: skip
+                ekf.add_pose(m)
+            if k < 800:
+                worst = max(worst, abs(ekf.estimate().position[0] - flight.x[k, 0]))
+        assert (worst > 5.0) == takes_alias, (cap, worst)
