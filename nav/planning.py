@@ -212,6 +212,14 @@ class ConfigurationSpace:
         self._clear32 = np.ascontiguousarray(self.clearance, dtype=np.float32)
         # a flat view for the scalar lookups of the OMPL state checker (~50 ns each)
         self._free_flat = memoryview(free_u8.ravel().tobytes())
+        # (x0, y0, x1, y1) [cells] box around the free cells: the only place a path can be
+        cols = np.flatnonzero(free_u8.any(axis=0))
+        rows = np.flatnonzero(free_u8.any(axis=1))
+        self.free_box = (
+            (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
+            if cols.size
+            else (0, 0, self.width, self.height)
+        )
 
     # ------------------------------------------------------------------ points
     @property
@@ -653,7 +661,7 @@ def ompl_solve(
 ) -> np.ndarray | None:
     """One OMPL query from grid point ``gs`` to ``gg`` (2,) [cells].
 
-    The state space is R^2 bounded by the grid, the validity checker
+    The state space is R^2 bounded by the box around the free cells, the validity checker
     :meth:`ConfigurationSpace.grid_point_free`, the motion validator the exact
     :meth:`ConfigurationSpace.segment_is_free`, the objective path length. All OMPL objects
     live in this function only (no "nanobind: leaked" noise at exit).
@@ -678,10 +686,13 @@ def ompl_solve(
         _OMPL_SEEDED = True
     space = ob.RealVectorStateSpace(2)
     bounds = ob.RealVectorBounds(2)
-    bounds.setLow(0, 0.0)
-    bounds.setLow(1, 0.0)
-    bounds.setHigh(0, cspace.width - 1e-6)
-    bounds.setHigh(1, cspace.height - 1e-6)
+    # sample only the box around the free cells: early in an exploration most of the map is
+    # unknown (blocked), and samples there are wasted
+    x0, y0, x1, y1 = cspace.free_box
+    bounds.setLow(0, float(x0))
+    bounds.setLow(1, float(y0))
+    bounds.setHigh(0, x1 - 1e-6)
+    bounds.setHigh(1, y1 - 1e-6)
     space.setBounds(bounds)
     ss = og.SimpleSetup(space)
     si = ss.getSpaceInformation()
