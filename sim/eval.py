@@ -299,7 +299,7 @@ def _run_into(spec: RunSpec, result: RunResult) -> None:
     task = _build_task(spec, map_file, cfg, start)
     replay = ReplayWriter() if spec.out_dir is not None else None
     run = MissionRun(map_file, cfg, start, task, spec.faults,
-                     subscribers=[replay] if replay else None)  # fmt: skip
+                     subscribers=[replay] if replay is not None else None)  # fmt: skip
     sim = run.sim
     if spec.timeout_s is not None:
         sim.hooks.append(WallClockLimit(spec.timeout_s - (time.perf_counter() - wall0)))

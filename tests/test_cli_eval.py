@@ -80,6 +80,11 @@ def test_a_batch_writes_rows_summary_figure_and_run_dirs(batch, room):
     metrics = json.loads((out / "runs" / "room-seed0" / "metrics.json").read_text())
     assert metrics["ate_rmse_m"] == pytest.approx(ok.ate_rmse_m, abs=1e-4)
     assert metrics["start"] == pytest.approx(list(ev.default_start(read_map(room))))
+    # the run directory replays in the viewer: frames over the whole flight
+    from sim.telemetry import Replay
+
+    replay = Replay(out / "runs" / "room-seed0" / "replay.npz")
+    assert len(replay) > 100 and replay.stamps[-1] == pytest.approx(ok.sim_time_s, abs=0.1)
     assert not (out / "runs" / "room-seed1").exists()  # a crashed run leaves no directory
 
 
