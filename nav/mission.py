@@ -126,16 +126,19 @@ class _PlanningTask:
 
     def __init__(self, planning: PlanningConfig | None = None) -> None:
         self.planning = planning or PlanningConfig()
-        self._grid: OccupancyGrid | None = None
-        self._planner: Planner | None = None
+        self._grid: OccupancyGrid | None = None  # the latest map planned or checked on
+        self._planners: dict[float, Planner] = {}  # on ``_grid``, by margin [m]
 
-    def _planner_for(self, grid: OccupancyGrid) -> Planner:
-        """A planner on ``grid`` (rebuilt only when the map object changed)."""
-        if self._planner is None or grid is not self._grid:
-            cfg = self.planning
-            self._planner = Planner(grid, cfg.robot_radius_m, cfg.margin_m, seed=0)
-            self._grid = grid
-        return self._planner
+    def _planner_for(self, grid: OccupancyGrid, margin_m: float | None = None) -> Planner:
+        """A planner on ``grid`` with ``margin_m`` [m] (default: the planning margin), built
+        once per map object and margin."""
+        cfg = self.planning
+        margin = cfg.margin_m if margin_m is None else margin_m
+        if grid is not self._grid:
+            self._grid, self._planners = grid, {}
+        if margin not in self._planners:
+            self._planners[margin] = Planner(grid, cfg.robot_radius_m, margin, seed=0)
+        return self._planners[margin]
 
     def _plan(self, grid: OccupancyGrid | None, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
         if grid is None:
@@ -152,8 +155,7 @@ class _PlanningTask:
         count."""
         if grid is None or len(path) < 2:
             return False
-        cfg = self.planning
-        cs = Planner(grid, cfg.robot_radius_m, cfg.check_margin_m).cspace
+        cs = self._planner_for(grid, self.planning.check_margin_m).cspace
         xy = np.asarray(path, dtype=float)[:, :2]
         g0 = cs.to_grid(xy[0])
         if not cs.grid_point_free(float(g0[0]), float(g0[1])):
@@ -178,11 +180,7 @@ class _PlanningTask:
         cfg = self.planning
         reason = "no free space near home"
         for margin in (cfg.margin_m, cfg.check_margin_m):
-            planner = (
-                self._planner_for(self._grid)
-                if margin == cfg.margin_m
-                else Planner(self._grid, cfg.robot_radius_m, margin, seed=0)
-            )
+            planner = self._planner_for(self._grid, margin)
             cs = planner.cspace
             goal = np.array(home[:2], dtype=float)
             cx, cy = (int(v) for v in np.floor(cs.to_grid(goal)))

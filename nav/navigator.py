@@ -189,9 +189,7 @@ class SlamLocalizer:
         pose = self.slam.add_scan(stamp, points_xy, kinds, odom)
         self._stamp = stamp
         if self.slam.n_optimizations != self._optimizations:
-            self._optimizations = self.slam.n_optimizations
-            self.mapper = self.slam.build_map(self.slam.poses())  # loop closed: rebuild
-            self._grid = None
+            self._rebuild_map()  # loop closed
         else:
             self.mapper.update_kinds(pose, points_xy, kinds)
         match = self.slam.last_match
@@ -213,9 +211,12 @@ class SlamLocalizer:
         """Landed: optimize the pose graph with every loop closure found (they are applied
         in batches during the flight) and rebuild the map from the optimized poses, as the
         map of record (what the run writes out)."""
-        if not self.slam.node_ids:
-            return
-        self.slam.optimize()
+        if self.slam.node_ids:
+            self.slam.optimize()
+            self._rebuild_map()
+
+    def _rebuild_map(self) -> None:
+        """The global map rebuilt from the pose graph's latest optimization."""
         self._optimizations = self.slam.n_optimizations
         self.mapper = self.slam.build_map(self.slam.poses())
         self._grid = None

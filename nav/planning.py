@@ -33,15 +33,9 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-try:  # numba is optional: without it the segment kernel runs as plain Python
-    from numba import njit
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only where numba is absent
-    HAVE_NUMBA = False
-
 from maps.errors import MissionError
 from maps.grid import OccupancyGrid
+from nav.jit import kernel
 
 SQRT2 = math.sqrt(2.0)  # [-]
 ALGORITHMS = ("bitstar", "informed_rrtstar", "rrtstar", "rrtconnect")
@@ -68,6 +62,7 @@ class UnreachableGoalError(MissionError):
 _CORNER_EPS = 1e-9  # [-] line crossings this close along the segment are one corner crossing
 
 
+@kernel
 def _segment_free(
     free: np.ndarray, clear: np.ndarray, ax: float, ay: float, bx: float, by: float
 ) -> bool:
@@ -82,7 +77,7 @@ def _segment_free(
     Where it passes through a grid corner (crossings within ``_CORNER_EPS`` of each other,
     absorbing the rounding of the accumulated parameters) it steps to the diagonal cell: the
     cells beside the corner share a single point with the segment, as with dense sampling.
-    Compiled with numba when it is installed; the same scalar code runs in Python otherwise.
+    (:func:`nav.jit.kernel`: compiled with numba when installed.)
     """
     h, w = free.shape
     if not (0.0 <= ax < w and 0.0 <= ay < h and 0.0 <= bx < w and 0.0 <= by < h):
@@ -138,10 +133,6 @@ def _segment_free(
             iy += sy
             tmy += tdy
     return False  # not reached: rounding walked off the segment (conservative)
-
-
-if HAVE_NUMBA:
-    _segment_free = njit(cache=True, nogil=True)(_segment_free)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -438,20 +438,12 @@ def test_fading_memory_is_bounded_over_a_long_run_of_rejections() -> None:
     for cap, takes_alias in ((EkfConfig().max_inflation, False), (1e30, True)):
         config = EkfConfig(max_consecutive_rejections=100, max_inflation=cap)
         flight = synthetic_flight(5, 6.0, config)
-        ekf = start_filter(flight, config, initial_covariance(), None)
-        worst = 0.0
-        for k in range(1, len(flight.imu)):
-            ekf.add_imu(flight.imu[k])
-            if k in flight.compass:
-                ekf.add_compass(flight.compass[k])
-            if k in flight.altimeter:
-                ekf.add_range(flight.altimeter[k])
+        for k in range(200, 800):
             if k in flight.pose:
                 m = flight.pose[k]
-                if 200 <= k < 800:
-                    m = PoseMeasurement(m.stamp, m.pose + np.array([20.0, 0.0, 0.0]),
-                                        m.covariance)  # fmt: skip
-                ekf.add_pose(m)
-            if k < 800:
-                worst = max(worst, abs(ekf.estimate().position[0] - flight.x[k, 0]))
+                flight.pose[k] = PoseMeasurement(m.stamp, m.pose + np.array([20.0, 0.0, 0.0]),
+                                                 m.covariance)  # fmt: skip
+        ekf = start_filter(flight, config, initial_covariance(), None)
+        idx, errors, _ = run_filter(ekf, flight, every=1)
+        worst = float(np.abs(errors[idx < 800, 0]).max())
         assert (worst > 5.0) == takes_alias, (cap, worst)

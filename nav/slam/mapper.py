@@ -24,11 +24,9 @@ import cv2
 import numpy as np
 
 from maps.grid import OccupancyGrid
+from nav.jit import kernel
 from nav.msgs import LaserScan
-from nav.slam.matcher import HAVE_NUMBA, DistanceMap, transform_points
-
-if HAVE_NUMBA:
-    from numba import njit
+from nav.slam.matcher import DistanceMap, transform_points
 
 WALL = 0  # beam kind: hit a wall (an obstacle in the horizontal map)
 FLOOR_CEILING = 1  # beam kind: hit the floor or the ceiling (free space, not a wall)
@@ -116,6 +114,7 @@ class MapperConfig:
 _NO_MOMENTS = np.zeros((6, 1, 1), np.float32)
 
 
+@kernel
 def _apply_scan(
     log_odds, observed, moments, with_moments, mask, r0, c0, cells, res, miss, hit, lo, hi
 ):  # fmt: skip  # noqa: ANN001, ANN202 (numba kernel; see LogOddsMapper.update)
@@ -150,10 +149,6 @@ def _apply_scan(
             x = log_odds[i + r0, j + c0] + (miss if v == 1 else hit)
             log_odds[i + r0, j + c0] = min(max(x, lo), hi)
             observed[i + r0, j + c0] = True
-
-
-if HAVE_NUMBA:
-    _apply_scan = njit(cache=True, nogil=True)(_apply_scan)
 
 
 def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
@@ -289,9 +284,8 @@ class LogOddsMapper:
             # a wall hit marks (and the swept polygon reaches) the point this far beyond its
             # endpoint: a surface on a cell boundary, or range noise around it, otherwise puts
             # half the hits in the free cell in front of the wall and keeps it out of the sweep
-            ray = q - sensor
-            push = np.where(hits, depth / np.maximum(np.hypot(ray[:, 0], ray[:, 1]), 1e-9), 0.0)
-            q = q + ray * push[:, None]
+            # (a hit is not clipped: its beam from the sensor is ``vec``, of length ``dist``)
+            q = q + vec * np.where(hits, depth / np.maximum(dist, 1e-9), 0.0)[:, None]
         lo = np.minimum(q.min(axis=0), sensor) - self.resolution
         hi = np.maximum(q.max(axis=0), sensor) + self.resolution
         self._ensure(lo, hi)
@@ -478,6 +472,7 @@ def surface_planes(
     return index, per_occ[:, src_k]
 
 
+@kernel
 def _window_sums(
     moments: np.ndarray, iy: np.ndarray, ix: np.ndarray, a: int, resolution: float
 ) -> np.ndarray:
@@ -508,7 +503,3 @@ def _window_sums(
                 out[4, k] += moments[4, y, x] + dx * sy + dy * sx + dx * dy * n
                 out[5, k] += moments[5, y, x] + 2.0 * dy * sy + dy * dy * n
     return out
-
-
-if HAVE_NUMBA:
-    _window_sums = njit(cache=True, nogil=True)(_window_sums)

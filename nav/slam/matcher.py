@@ -30,14 +30,8 @@ import numpy as np
 
 from maps.grid import OccupancyGrid
 from nav.angles import wrap_angle
+from nav.jit import kernel
 from nav.msgs import PoseMeasurement
-
-try:  # numba is optional: without it the Gauss-Newton kernel runs as plain Python (slow)
-    from numba import njit
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only where numba is absent
-    HAVE_NUMBA = False
 
 
 def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -261,38 +255,52 @@ def gauss_newton_level(
         float(pose[0]), float(pose[1]), float(pose[2]), float(truncation_m),
         int(max_iterations), float(tolerance_m), float(tolerance_rad), float(damping),
     )  # fmt: skip
-    x, y, th, h00, h01, h02, h11, h12, h22, ssq, n_in, it = out
-    hess = np.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]])
-    return np.array([x, y, float(wrap_angle(th))]), hess, float(ssq), int(n_in), int(it)
+    x, y, th, acc, it = out
+    hess = acc[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)
+    return np.array([x, y, float(wrap_angle(th))]), hess, float(acc[9]), int(acc[10]), int(it)
 
 
 _NO_PLANES = (np.full((1, 1), -1, np.int32), np.zeros((5, 1), np.float32))
 
 
+@kernel
+def _add_residual(acc, j0, j1, j2, r):  # noqa: ANN001, ANN202 (numba kernel)
+    """Add one residual ``r`` [m] with Jacobian row ``(j0, j1, j2)`` to the normal equations
+    ``acc`` (11,): J^T J upper triangle (00, 01, 02, 11, 12, 22), J^T r (3), r^2, count."""
+    acc[0] += j0 * j0
+    acc[1] += j0 * j1
+    acc[2] += j0 * j2
+    acc[3] += j1 * j1
+    acc[4] += j1 * j2
+    acc[5] += j2 * j2
+    acc[6] += j0 * r
+    acc[7] += j1 * r
+    acc[8] += j2 * r
+    acc[9] += r * r
+    acc[10] += 1.0
+
+
+@kernel
 def _gauss_newton_kernel(
     dist, ox, oy, oyaw, res, index, table, use_planes, px, py,
     x, y, th, trunc, max_it, tol_m, tol_rad, damping,
 ):  # fmt: skip  # noqa: ANN001, ANN202 (numba kernel; see gauss_newton_level)
     """The iterations of :func:`gauss_newton_level` as scalar loops over the points: the
-    normal equations are accumulated point by point and the damped 3x3 system solved by LU
-    (a closed form loses the degenerate axis of a corridor to cancellation). Grid coordinates
-    of a world point ``q``: ``g = R(-oyaw) (q - o) / res``; bilinear cells centre at
-    ``g - 0.5``."""
+    normal equations are accumulated point by point (:func:`_add_residual`) and the damped
+    3x3 system solved by LU (a closed form loses the degenerate axis of a corridor to
+    cancellation). Grid coordinates of a world point ``q``: ``g = R(-oyaw) (q - o) / res``;
+    bilinear cells centre at ``g - 0.5``. Returns the pose, the last iteration's
+    accumulator (see :func:`_add_residual`) and the iteration count."""
     h, w = dist.shape
     co, so = math.cos(oyaw), math.sin(oyaw)
     inv = 1.0 / res
     reach = int(math.ceil(trunc * inv))  # [cells] an occupied cell within trunc lies this close
-    h00 = h01 = h02 = h11 = h12 = h22 = 0.0
-    ssq = 0.0
-    n_in = 0
+    acc = np.zeros(11)
     it = 0
     for _ in range(max_it):
         it += 1
         c, s = math.cos(th), math.sin(th)
-        h00 = h01 = h02 = h11 = h12 = h22 = 0.0
-        g0 = g1 = g2 = 0.0
-        ssq = 0.0
-        n_in = 0
+        acc[:] = 0.0
         for i in range(px.shape[0]):
             rx = c * px[i] - s * py[i]
             ry = s * px[i] + c * py[i]
@@ -324,32 +332,10 @@ def _gauss_newton_kernel(
                 r1 = nx * ddx + ny * ddy
                 if not abs(r1) < trunc:
                     continue
-                j0, j1, j2 = nx, ny, -nx * ry + ny * rx
-                h00 += j0 * j0
-                h01 += j0 * j1
-                h02 += j0 * j2
-                h11 += j1 * j1
-                h12 += j1 * j2
-                h22 += j2 * j2
-                g0 += j0 * r1
-                g1 += j1 * r1
-                g2 += j2 * r1
-                ssq += r1 * r1
-                n_in += 1
+                _add_residual(acc, nx, ny, -nx * ry + ny * rx, r1)
                 r2 = wt * (nx * ddy - ny * ddx)
                 if wt > 0.0 and abs(r2) < trunc:
-                    j0, j1, j2 = -wt * ny, wt * nx, wt * (ny * ry + nx * rx)
-                    h00 += j0 * j0
-                    h01 += j0 * j1
-                    h02 += j0 * j2
-                    h11 += j1 * j1
-                    h12 += j1 * j2
-                    h22 += j2 * j2
-                    g0 += j0 * r2
-                    g1 += j1 * r2
-                    g2 += j2 * r2
-                    ssq += r2 * r2
-                    n_in += 1
+                    _add_residual(acc, -wt * ny, wt * nx, wt * (ny * ry + nx * rx), r2)
             else:
                 ux, uy = gx - 0.5, gy - 0.5
                 fx, fy = math.floor(ux), math.floor(uy)
@@ -368,23 +354,12 @@ def _gauss_newton_kernel(
                 dv = (d01 - d00) + u * (d11 - d10 - d01 + d00)
                 j0 = (co * du - so * dv) * inv
                 j1 = (so * du + co * dv) * inv
-                j2 = -j0 * ry + j1 * rx
-                h00 += j0 * j0
-                h01 += j0 * j1
-                h02 += j0 * j2
-                h11 += j1 * j1
-                h12 += j1 * j2
-                h22 += j2 * j2
-                g0 += j0 * d
-                g1 += j1 * d
-                g2 += j2 * d
-                ssq += d * d
-                n_in += 1
-        if n_in < 3:
+                _add_residual(acc, j0, j1, -j0 * ry + j1 * rx, d)
+        if acc[10] < 3.0:
             break
-        mat = np.array([[h00 + damping, h01, h02], [h01, h11 + damping, h12],
-                        [h02, h12, h22 + damping]])  # fmt: skip
-        step = np.linalg.solve(mat, -np.array([g0, g1, g2]))  # LU: exact for singular axes
+        mat = np.array([[acc[0] + damping, acc[1], acc[2]], [acc[1], acc[3] + damping, acc[4]],
+                        [acc[2], acc[4], acc[5] + damping]])  # fmt: skip
+        step = np.linalg.solve(mat, -acc[6:9])  # LU: exact for singular axes
         sx, sy, st = step[0], step[1], step[2]
         if not (math.isfinite(sx) and math.isfinite(sy) and math.isfinite(st)):
             break
@@ -399,11 +374,7 @@ def _gauss_newton_kernel(
         th += st
         if math.hypot(sx, sy) < tol_m and abs(st) < tol_rad:
             break
-    return x, y, th, h00, h01, h02, h11, h12, h22, ssq, n_in, it
-
-
-if HAVE_NUMBA:
-    _gauss_newton_kernel = njit(cache=True, nogil=True)(_gauss_newton_kernel)
+    return x, y, th, acc, it
 
 
 def correlative_search(
