@@ -155,9 +155,12 @@ class SlamLocalizer:
         # submaps of 2 x 60 scans (12 s at 10 Hz): each switch to a younger submap adds a
         # random step to the front end's drift; with 2 x 40 the office loop's front end
         # drifted 19.6 cm / 16.5 mrad, with 2 x 60 5.3 cm / 7.8 mrad (docs/slam.md)
+        # the EKF's motion between two scans (the odometry of the front end) is off by 2-3 mm
+        # and 0.3-1.6 mrad at 10 Hz (measured in the warehouse explore): the match's prior
         cfg = config or SlamConfig(resolution_m=resolution_m, max_range_m=max_range_m,
                                    match_max_range_m=max_range_m, refresh_every=2,
-                                   scans_per_submap=60)  # fmt: skip
+                                   scans_per_submap=60, odometry_std_m=0.005,
+                                   odometry_std_rad=0.003)  # fmt: skip
         self.start_pose = np.asarray(start_pose, dtype=float)
         self.slam = SubmapSlam(cfg, self.start_pose)
         x0, y0 = self.start_pose[:2]

@@ -222,6 +222,8 @@ def gauss_newton_level(
     tolerance_rad: float = 1e-4,
     damping: float = 1e-6,
     planes: bool = False,
+    anchor: np.ndarray | None = None,
+    prior_var: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[np.ndarray, np.ndarray, float, int, int]:
     """Gauss-Newton on the truncated point-to-map distance at one level.
 
@@ -241,6 +243,13 @@ def gauss_newton_level(
 
     and each step solves ``(J^T J + lambda I) dxi = -J^T r`` (Kohlbrecher 2011, eq. 7-12).
 
+    ``anchor`` (3,) and ``prior_var = (var_m, var_rad)`` [m^2, rad^2] add a Gaussian motion
+    prior ``s2 (|t - a_t|^2 / var_m + (theta - a_theta)^2 / var_rad)`` to the cost (the MAP
+    estimate with the residuals' variance ``s2``; a variance <= 0 drops that term): along
+    directions the scan constrains well the scan decides; along one it barely constrains (a
+    wall seen alone, a far pillar), the pose stays near the anchor instead of following the
+    residuals' noise. The returned normal matrix is the scan's alone.
+
     Returns the pose (3,), the normal matrix J^T J (3, 3) and the sum of squares [m^2] and
     count of the residuals of the last iteration's inliers, and the iteration count. The
     iterations run in one compiled kernel (:func:`_gauss_newton_kernel`).
@@ -249,11 +258,13 @@ def gauss_newton_level(
     use_planes = planes and dmap.planes is not None
     index, table = dmap.planes if use_planes else _NO_PLANES  # type: ignore[misc]
     ox, oy, oyaw = dmap.origin
+    a = pose if anchor is None else anchor
     out = _gauss_newton_kernel(
         dmap.distance, float(ox), float(oy), float(oyaw), float(dmap.resolution),
         index, table, use_planes, pts[:, 0].copy(), pts[:, 1].copy(),
         float(pose[0]), float(pose[1]), float(pose[2]), float(truncation_m),
         int(max_iterations), float(tolerance_m), float(tolerance_rad), float(damping),
+        float(a[0]), float(a[1]), float(a[2]), float(prior_var[0]), float(prior_var[1]),
     )  # fmt: skip
     x, y, th, acc, it = out
     hess = acc[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)
@@ -283,12 +294,14 @@ def _add_residual(acc, j0, j1, j2, r):  # noqa: ANN001, ANN202 (numba kernel)
 @kernel
 def _gauss_newton_kernel(
     dist, ox, oy, oyaw, res, index, table, use_planes, px, py,
-    x, y, th, trunc, max_it, tol_m, tol_rad, damping,
+    x, y, th, trunc, max_it, tol_m, tol_rad, damping, ax, ay, ath, var_m, var_rad,
 ):  # fmt: skip  # noqa: ANN001, ANN202 (numba kernel; see gauss_newton_level)
     """The iterations of :func:`gauss_newton_level` as scalar loops over the points: the
     normal equations are accumulated point by point (:func:`_add_residual`) and the damped
     3x3 system solved by LU (a closed form loses the degenerate axis of a corridor to
-    cancellation). Grid coordinates of a world point ``q``: ``g = R(-oyaw) (q - o) / res``;
+    cancellation), with the prior term ``w (xi - a)`` added to the gradient and ``w`` to the
+    diagonal, ``w = s2 / var`` (``s2`` the residual variance of the iteration, at least the
+    map's quantization variance; ``var`` <= 0: no prior). Grid coordinates of a world point ``q``: ``g = R(-oyaw) (q - o) / res``;
     bilinear cells centre at ``g - 0.5``. Returns the pose, the last iteration's
     accumulator (see :func:`_add_residual`) and the iteration count."""
     h, w = dist.shape
@@ -357,9 +370,15 @@ def _gauss_newton_kernel(
                 _add_residual(acc, j0, j1, -j0 * ry + j1 * rx, d)
         if acc[10] < 3.0:
             break
-        mat = np.array([[acc[0] + damping, acc[1], acc[2]], [acc[1], acc[3] + damping, acc[4]],
-                        [acc[2], acc[4], acc[5] + damping]])  # fmt: skip
-        step = np.linalg.solve(mat, -acc[6:9])  # LU: exact for singular axes
+        s2 = max(acc[9] / max(acc[10] - 3.0, 1.0), res * res / 12.0)
+        dm = damping + (s2 / var_m if var_m > 0.0 else 0.0)
+        dr = damping + (s2 / var_rad if var_rad > 0.0 else 0.0)
+        mat = np.array([[acc[0] + dm, acc[1], acc[2]], [acc[1], acc[3] + dm, acc[4]],
+                        [acc[2], acc[4], acc[5] + dr]])  # fmt: skip
+        dth = (th - ath + math.pi) % (2.0 * math.pi) - math.pi
+        grad = np.array([acc[6] + (dm - damping) * (x - ax), acc[7] + (dm - damping) * (y - ay),
+                         acc[8] + (dr - damping) * dth])  # fmt: skip
+        step = np.linalg.solve(mat, -grad)  # LU: exact for singular axes
         sx, sy, st = step[0], step[1], step[2]
         if not (math.isfinite(sx) and math.isfinite(sy) and math.isfinite(st)):
             break
@@ -521,6 +540,7 @@ class ScanMatcher:
         target: DistanceMap | None = None,
         linear_window_m: float = 0.0,  # [m] > 0 runs a correlative search first
         angular_window_rad: float = 0.0,  # [rad] half-width of the search's angle window
+        prior_std: tuple[float, float] | None = None,  # [m, rad] std of the prior pose
     ) -> ScanMatch:
         """Match a scan against the map.
 
@@ -537,6 +557,11 @@ class ScanMatcher:
         linear_window_m, angular_window_rad
             Half-widths of a correlative search window around the prior; 0 (default) goes
             straight to Gauss-Newton.
+        prior_std
+            (position, yaw) std of ``prior_pose`` (e.g. odometry's error since the last
+            scan): Gauss-Newton then estimates the pose from the scan and this Gaussian prior
+            (see :func:`gauss_newton_level`); None: from the scan alone. The covariance is
+            the scan's alone (the caller already has the prior's information).
 
         Returns
         -------
@@ -573,6 +598,8 @@ class ScanMatcher:
         iters = n_in = 0
         ssq = 0.0
         hess = np.zeros((3, 3))
+        anchor = np.asarray(prior_pose, dtype=float).reshape(3)
+        var = (0.0, 0.0) if prior_std is None else (prior_std[0] ** 2, prior_std[1] ** 2)
         for level, w in enumerate(cfg.truncation_m):
             pose, hess, ssq, n_in, it = gauss_newton_level(
                 dmap,
@@ -584,6 +611,8 @@ class ScanMatcher:
                 cfg.tolerance_rad,
                 cfg.damping,
                 planes=cfg.planes and level == len(cfg.truncation_m) - 1,
+                anchor=anchor,
+                prior_var=var,
             )
             iters += it
         res = dmap.resolution

@@ -4,7 +4,9 @@ The pipeline (after Cartographer's 2D design, Hess et al. 2016, with Hector's ma
 
 1. predict the scan's pose (constant velocity, zero motion, or odometry increments);
 2. match the scan against the older of the two active submaps (Gauss-Newton, optionally after
-   a correlative search in a window), in the front end's local frame;
+   a correlative search in a window), in the front end's local frame; with odometry, the
+   prediction is a Gaussian prior of the match (directions the scan does not constrain, as
+   along a corridor, follow the odometry);
 3. insert the scan into both active submaps; a submap holding ``2 * scans_per_submap`` scans
    is finished (frozen) and a new one starts;
 4. every trajectory node (a scan after enough motion) gets edges to the submaps it was
@@ -52,6 +54,12 @@ class SlamConfig:
     recovery_linear_m: float = 1.1  # [m] is also tried with a correlative search of this
     recovery_angular_rad: float = 0.6  # [rad] half-width around the last pose (zero motion)
     recovery_margin: float = 0.1  # [-] the search result must beat the local one by this score
+    # with odometry (the EKF in flight) only a poor match triggers the search, and it searches
+    # around the odometry prediction, within the prediction's error over one scan
+    recovery_odom_linear_m: float = 0.3  # [m]
+    recovery_odom_angular_rad: float = 0.1  # [rad]
+    odometry_std_m: float = 0.05  # [m] error of an odometry step (the prior of the match)
+    odometry_std_rad: float = 0.02  # [rad]
     node_min_distance_m: float = 0.3  # [m] motion that makes a scan a pose-graph node ...
     node_min_angle_rad: float = 0.1  # [rad] ... or this rotation
     local_sigma: tuple[float, float, float] = (0.02, 0.02, 0.005)  # [m, m, rad] front-end edges
@@ -192,10 +200,15 @@ class SubmapSlam:
             return compose(last, np.median(steps, axis=0))
         return last.copy()
 
-    def _needs_search(self, inlier_fraction: float) -> bool:
-        """True after a large step (or at the second scan) or for a poor local match."""
+    def _needs_search(self, inlier_fraction: float, odometry: bool) -> bool:
+        """True for a poor local match, and without odometry also after a large step (or at
+        the second scan)."""
         cfg = self.config
-        if inlier_fraction < cfg.recovery_min_inliers or len(self.local) < 2:
+        if inlier_fraction < cfg.recovery_min_inliers:
+            return True
+        if odometry:
+            return False
+        if len(self.local) < 2:
             return True
         step = relative_pose(self.local[-2], self.local[-1])
         return bool(
@@ -244,14 +257,22 @@ class SubmapSlam:
             target = self.submaps[0 if len(self.submaps) == 1 else -2]
             tgt = target if not target.finished else self.submaps[-1]
             dmap = tgt.target(cfg.refresh_every)
-            m = self.matcher.match(wall, prior, dmap, cfg.search_linear_m, cfg.search_angular_rad)
-            if cfg.recovery_linear_m > 0 and self._needs_search(m.inlier_fraction):
+            odometry = odom_delta is not None
+            std = (cfg.odometry_std_m, cfg.odometry_std_rad) if odometry else None
+            m = self.matcher.match(
+                wall, prior, dmap, cfg.search_linear_m, cfg.search_angular_rad, prior_std=std
+            )
+            if cfg.recovery_linear_m > 0 and self._needs_search(m.inlier_fraction, odometry):
                 # the local method may be outside its basin: also search a window around the
-                # last pose wide enough for the largest expected step; keep the better score
+                # odometry prediction, or without odometry around the last pose (wide enough
+                # for the largest expected step); keep the better score
                 self.n_recoveries += 1
-                m2 = self.matcher.match(
-                    wall, self.local[-1], dmap, cfg.recovery_linear_m, cfg.recovery_angular_rad
+                centre, lin, ang = (
+                    (prior, cfg.recovery_odom_linear_m, cfg.recovery_odom_angular_rad)
+                    if odometry
+                    else (self.local[-1], cfg.recovery_linear_m, cfg.recovery_angular_rad)
                 )
+                m2 = self.matcher.match(wall, centre, dmap, lin, ang, prior_std=std)
                 if m2.score > m.score + cfg.recovery_margin or not m.converged:
                     m = m2
             if m.converged and m.inlier_fraction > 0.3:
