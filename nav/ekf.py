@@ -29,7 +29,9 @@ from nav import ekf_models as em
 from nav.msgs import CompassReading, ImuSample, PoseMeasurement, RangeReading, StateEstimate
 
 SENSORS = ("compass", "altimeter", "pose")  # aiding sensors with health flags
-_UPDATES = SENSORS + ("rest",)  # every update kind, with counters ("rest": on the ground)
+# every update kind, with counters ("rest": on the ground; "drag": the accelerometer's rotor
+# drag reading in flight)
+_UPDATES = SENSORS + ("rest", "drag")
 
 _DEG = math.pi / 180.0
 _UG = 9.80665e-6  # one micro-g [m/s^2]
@@ -70,6 +72,11 @@ class EkfConfig:
     pose_timeout: float = 1.0  # [s] same for scan-match poses
     required_sensors: tuple[str, ...] = SENSORS  # sensors whose health the overall flag needs
     max_horizontal_std: float = 0.5  # [m] larger horizontal position std: unhealthy
+    # rotor drag in flight (0: not fused): the accelerometer's body x/y reading is -mu v_B
+    drag_per_mass: tuple[float, float] = (0.0, 0.0)  # [1/s] mu = k/m along x_B, y_B
+    drag_window_s: float = 0.05  # [s] readings averaged into one update
+    drag_model_std: float = 0.02  # [m/s^2] model error of the mean (non-linear drag, lag)
+    drag_min_height: float = 0.3  # [m] body origin above the floor: airborne
     # on the ground (after landing)
     rest_velocity_std: float = 0.02  # [m/s] zero-velocity pseudo-measurement
     rest_height_std: float = 0.01  # [m] resting height pseudo-measurement
@@ -199,6 +206,9 @@ class ErrorStateEkf:
         self._history: deque[_Step] = deque()
         self._counters = {s: _SensorCounters(0.0) for s in _UPDATES}
         self._q_cache: dict[float, np.ndarray] = {}  # dt [s] -> (15, 15) Q
+        self._drag_sum = [0.0, 0.0]  # [m/s^2] accelerometer x, y summed over the window
+        self._drag_n = 0  # readings in the window
+        self._drag_t0 = math.nan  # [s] window start
         self._initialized = False
         self.y = np.zeros(0)
         self.S = np.zeros((0, 0))
@@ -361,6 +371,31 @@ class ErrorStateEkf:
         self._dt = dt
         self._gyro, self._accel = gyro, accel
         self._push_step()
+        if self.config.drag_per_mass != (0.0, 0.0):
+            self._accumulate_drag(accel)
+
+    def _accumulate_drag(self, accel: np.ndarray) -> None:
+        """Average the body x/y accelerometer readings while airborne; every
+        ``drag_window_s`` fuse their mean as a rotor-drag measurement (:func:`em.drag_model`):
+        it observes the body velocity, so along a corridor the scan matcher cannot see, the
+        velocity error stays bounded instead of random-walking."""
+        cfg = self.config
+        if self._x[2] - cfg.floor_z < cfg.drag_min_height:
+            self._drag_n = 0  # on or near the ground: the floor pushes back
+            return
+        if self._drag_n == 0:
+            self._drag_t0 = self._t - self._dt
+            self._drag_sum = [0.0, 0.0]
+        self._drag_sum[0] += float(accel[0])
+        self._drag_sum[1] += float(accel[1])
+        self._drag_n += 1
+        span = self._t - self._drag_t0
+        if span >= cfg.drag_window_s - 1e-9:
+            n = self._drag_n
+            mean = np.array(self._drag_sum) / n
+            variance = cfg.accel_noise_density**2 / span + cfg.drag_model_std**2
+            self._drag_n = 0
+            self._add("drag", self._t, (mean, variance))
 
     def _Q(self, dt: float) -> np.ndarray:
         # keyed by the exact dt: IMU stamps are sums of float periods, so the intervals take a
@@ -483,6 +518,9 @@ class ErrorStateEkf:
         if sensor == "pose":
             assert isinstance(msg, PoseMeasurement)
             y, H, R = em.pose_model(x, msg.pose, msg.covariance)
+        elif sensor == "drag":
+            assert isinstance(msg, tuple)
+            y, H, R = em.drag_model(x, msg[0], cfg.drag_per_mass, msg[1])
         elif sensor == "rest":
             assert isinstance(msg, float)
             y, H, R = em.rest_model(x, msg, cfg.rest_velocity_std, cfg.rest_height_std)

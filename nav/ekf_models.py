@@ -554,6 +554,51 @@ def rest_model(
     return y, H, R
 
 
+def drag_model(
+    x: np.ndarray, accel_xy: np.ndarray, drag_per_mass: tuple[float, float], variance: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rotor drag: the accelerometer's body x/y reading in flight (multirotor drag fusion).
+
+    The rotors push along body z only, so in flight the specific force along body x and y is
+    the aerodynamic drag ``-mu v_B`` (linear rotor/parasitic drag per unit mass, ``mu = k/m``
+    [1/s]); the accelerometer reads it plus its bias:
+    ``h(x) = -mu (R^T v)_xy + ba_xy``. Under ``R (x) Exp(dtheta)``,
+    ``R_t^T v_t = v_B + R^T dv + [v_B]x dtheta`` (first order), so::
+
+        d h_i / d dv     = -mu_i (R^T)_i
+        d h_i / d dtheta = -mu_i ([v_B]x)_i
+        d h_i / d dba    = e_i
+
+    Not valid on the ground (the floor's reaction has body x/y components when tilted).
+
+    Parameters
+    ----------
+    x
+        (16,) nominal state.
+    accel_xy
+        (2,) mean accelerometer reading along body x, y over a short window [m/s^2].
+    drag_per_mass
+        (mu_x, mu_y) [1/s].
+    variance
+        Noise variance of the mean [m^2/s^4] (sensor noise over the window plus model error).
+
+    Returns
+    -------
+    y, H, R
+        (2,) innovation, (2, 15) Jacobian, (2, 2) noise.
+    """
+    r = np.array(_matrix_rows(*x[6:10].tolist()))
+    vb = r.T @ x[3:6]
+    skew = np.array([[0.0, -vb[2], vb[1]], [vb[2], 0.0, -vb[0]], [-vb[1], vb[0], 0.0]])
+    mu = np.asarray(drag_per_mass, dtype=float)
+    h = -mu * vb[:2] + x[13:15]
+    H = np.zeros((2, 15))
+    H[:, V_] = -mu[:, None] * r.T[:2]
+    H[:, TH_] = -mu[:, None] * skew[:2]
+    H[0, 12] = H[1, 13] = 1.0
+    return np.asarray(accel_xy, dtype=float) - h, H, np.eye(2) * variance
+
+
 def altimeter_model(
     x: np.ndarray, range_m: float, floor_z: float, std: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -163,11 +163,19 @@ def _typed(annotation: Any, v: Any, src: str, key: str) -> Any:
 INDOOR_HEADING_STD_RAD = 0.1  # [rad]
 
 
-def ekf_config_for(cfg: ScenarioConfig, floor_z_m: float) -> EkfConfig:
+def ekf_config_for(
+    cfg: ScenarioConfig, floor_z_m: float, vehicle: VehicleProfile | None = None
+) -> EkfConfig:
     """The EKF's noise model from the sensors' datasheet values (what an engineer knows),
     with the indoor compass heading noise (:data:`INDOOR_HEADING_STD_RAD`). The altimeter
-    noise is the sensor's sigma at 1 m (its noise grows with r^2; the cruise range is ~1 m)."""
+    noise is the sensor's sigma at 1 m (its noise grows with r^2; the cruise range is ~1 m).
+    With a ``vehicle``, its linear drag per unit mass (identified from flight logs on a real
+    vehicle, as PX4's EKF2_MCOEF is) turns on the rotor-drag fusion."""
     imu = cfg.imu
+    mu = (0.0, 0.0)
+    if vehicle is not None:
+        kx, ky, _ = vehicle.linear_drag_n_s_m
+        mu = (kx / vehicle.mass_kg, ky / vehicle.mass_kg)
     return EkfConfig(
         gyro_noise_density=imu.gyro_noise_density,
         accel_noise_density=imu.accel_noise_density,
@@ -178,6 +186,7 @@ def ekf_config_for(cfg: ScenarioConfig, floor_z_m: float) -> EkfConfig:
         compass_heading_std=INDOOR_HEADING_STD_RAD,
         altimeter_std=cfg.altimeter.sigma_at_1m_m,
         floor_z=floor_z_m,
+        drag_per_mass=mu,
         # heading is also observed by scan matching: a compass rejected inside an indoor field
         # anomaly is flagged, but does not make the whole estimate unhealthy
         required_sensors=("altimeter", "pose"),
@@ -220,7 +229,7 @@ def build_simulation(
     lidar_profile = LIDAR_PROFILES[cfg.lidar]
     mount = LidarMount()
     rates = dataclasses.replace(cfg.rates, lidar_hz=int(round(lidar_profile.rate_hz)))
-    ekf = ErrorStateEkf(ekf_config_for(cfg, env.floor_z_m))
+    ekf = ErrorStateEkf(ekf_config_for(cfg, env.floor_z_m, truth))
     if cfg.localization == "map":
         localizer: MapLocalizer | SlamLocalizer = MapLocalizer(map_file.grid)
     else:

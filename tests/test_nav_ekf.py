@@ -128,6 +128,12 @@ def test_measurement_jacobians_match_finite_differences() -> None:
     np.testing.assert_allclose(H, num, atol=1e-6)
     # the tilt compensation matters: with a dipping field H has roll/pitch terms
     assert np.abs(H[0, 6:8]).max() > 0.5
+    # rotor drag: h = -mu (R^T v)_xy + ba_xy; the estimate x (+) e has innovation -H e
+    mu = (0.14, 0.2)
+    _, H, _ = em.drag_model(x, np.zeros(2), mu, 1e-4)
+    num = -_numeric_jacobian(lambda xx: em.drag_model(xx, np.zeros(2), mu, 1e-4)[0], x)
+    np.testing.assert_allclose(H, num, atol=1e-7)
+    assert np.abs(H[:, 6:9]).max() > 0.01  # the attitude turns v into the body frame
 
 
 def test_yaw_jacobian_is_the_euler_rate_row() -> None:
@@ -447,3 +453,50 @@ def test_fading_memory_is_bounded_over_a_long_run_of_rejections() -> None:
         idx, errors, _ = run_filter(ekf, flight, every=1)
         worst = float(np.abs(errors[idx < 800, 0]).max())
         assert (worst > 5.0) == takes_alias, (cap, worst)
+
+
+def _drag_cruise(mu: float, speed: float, duration: float, rng: np.random.Generator):
+    """IMU samples of level cruise along W x at constant ``speed`` [m/s] with linear drag
+    ``mu`` [1/s] on body x: the thrust tilt that balances drag and gravity, solved here.
+    Returns (quaternion (4,), samples) with accel noise at the EKF's default density."""
+    from scipy.optimize import brentq
+
+    g = 9.81
+    # pitch th (nose down for +x): f_B = (-mu v cos th, 0, T) with R_y(th) f_B = (0, 0, g)
+    def residual(th: float) -> float:
+        fx = -mu * speed * math.cos(th)
+        thrust = -fx * math.cos(th) / math.sin(th)
+        return -fx * math.sin(th) + thrust * math.cos(th) - g
+
+    th = brentq(residual, 1e-6, 0.5)
+    fx = -mu * speed * math.cos(th)
+    thrust = -fx * math.cos(th) / math.sin(th)
+    quat = Rotation.from_euler("y", th).as_quat()
+    sigma = EkfConfig().accel_noise_density / math.sqrt(IMU_DT)
+    samples = []
+    for k in range(int(round(duration / IMU_DT)) + 1):
+        accel = np.array([fx, 0.0, thrust]) + rng.normal(0.0, sigma, 3)
+        samples.append(ImuSample(k * IMU_DT, np.zeros(3), accel))
+    return quat, samples
+
+
+@pytest.mark.parametrize("drag_fusion", [True, False])
+def test_rotor_drag_fusion_pulls_a_velocity_error_back(drag_fusion: bool) -> None:
+    # after a well-aided phase the accel bias is known (2 mm/s^2); the velocity is 0.3 m/s off
+    # and no pose arrives (a corridor the laser cannot see along): 10 s of drag readings alone
+    mu, speed = 0.14, 1.0
+    quat, samples = _drag_cruise(mu, speed, 10.0, np.random.default_rng(3))
+    cfg = EkfConfig(drag_per_mass=(mu, mu) if drag_fusion else (0.0, 0.0))
+    ekf = ErrorStateEkf(cfg)
+    P0 = np.diag([0.01**2] * 3 + [0.3**2] * 3 + [0.003**2] * 3 + [1e-4**2] * 3 + [0.002**2] * 3)
+    ekf.initialize(0.0, np.array([0.0, 0.0, 1.0]), np.array([speed - 0.3, 0.0, 0.0]), quat, P0,
+                   imu=samples[0])  # fmt: skip
+    for s in samples[1:]:
+        ekf.add_imu(s)
+    err = abs(ekf.state[3] - speed)
+    if drag_fusion:
+        # bound: the bias uncertainty seen as velocity, 0.002 / 0.14 = 0.014 m/s, plus noise
+        assert err < 0.05, err
+        assert ekf.last_update["drag"].accepted
+    else:
+        assert err > 0.25, err  # nothing observes the velocity

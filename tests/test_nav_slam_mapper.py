@@ -151,3 +151,25 @@ def test_slam_localizer_does_not_map_a_diverged_filter_motion() -> None:
     # a physical step is still mapped and matched
     assert loc.localize(pts, kinds, np.array([0.05, 0.0, 0.0]), 0.2) is not None
     assert len(loc.slam.local) == 2
+
+
+@pytest.mark.parametrize("unknown_is_free", [False, True])
+def test_matching_target_treats_never_observed_space_as_no_match(unknown_is_free: bool) -> None:
+    # a wall at y = 5.05 seen from (1.05, 3.05) between x = 2.05 and 4.05 only
+    cfg = MapperConfig(resolution_m=0.1, unknown_is_free=unknown_is_free)
+    m = LogOddsMapper(cfg, origin_xy=(0.0, 0.0), size_m=(10.0, 10.0))
+    sensor = np.array([1.05, 3.05, 0.0])
+    ends = np.stack([np.linspace(2.05, 4.05, 41), np.full(41, 5.05)], axis=1)
+    m.update(sensor, ends - sensor[:2])
+    dmap = m.distance_map(threshold=0.0)
+
+    def dist(x: float, y: float) -> float:
+        c = np.floor((np.array([x, y]) - m.origin) / m.resolution).astype(int)
+        return float(dmap.distance[c[1], c[0]])
+
+    assert dist(3.05, 5.05) == 0.0  # on the wall
+    assert dist(3.05, 4.55) == pytest.approx(0.5)  # seen free space: distance to the wall
+    assert dist(3.05, 5.15) == pytest.approx(0.1)  # behind the wall, next to it
+    # 0.4 m beyond the seen end of the wall, where no beam went
+    expected = pytest.approx(0.4) if unknown_is_free else cfg.distance_max_m
+    assert dist(4.45, 5.05) == expected

@@ -8,6 +8,7 @@ import pytest
 from nav.msgs import PoseMeasurement
 from nav.slam.matcher import (
     DistanceMap,
+    MatcherConfig,
     ScanMatcher,
     measure_scan_match_scans_per_s,
     raycast_occupied,
@@ -100,9 +101,9 @@ def test_benchmark_function_measures_a_rate() -> None:
     assert measure_scan_match_scans_per_s(n_scans=5, seed=1) > 0.0
 
 
-def _corridor_with_pillar_face() -> tuple[DistanceMap, np.ndarray]:
-    """Two walls along x and one short wall across them (a pillar's face) at x = 10 m; a
-    scan of both walls and four points of that face seen 0.1 m farther along x."""
+def _corridor_with_face(n_face: int) -> tuple[DistanceMap, np.ndarray]:
+    """Two walls along x and a short wall across them (a pillar's face) at x = 10 m; a scan
+    of both walls and ``n_face`` points of that face seen 0.1 m farther along x."""
     occ = np.zeros((60, 400), dtype=bool)
     occ[10, :] = True
     occ[50, :] = True
@@ -111,24 +112,38 @@ def _corridor_with_pillar_face() -> tuple[DistanceMap, np.ndarray]:
     x = np.linspace(-4.0, 4.0, 200)
     walls = np.concatenate([np.stack([x, np.full_like(x, -0.975)], 1),
                             np.stack([x, np.full_like(x, 1.025)], 1)])  # fmt: skip
-    face = np.stack([np.full(4, 0.125), np.linspace(-0.175, -0.025, 4)], 1)
+    face = np.stack([np.full(n_face, 0.125), np.linspace(-0.175, -0.025, n_face)], 1)
     return dmap, np.concatenate([walls, face])
 
 
 def test_motion_prior_holds_the_direction_the_scan_barely_constrains() -> None:
-    # prior at x = 10.0: the four face points pull x to 9.9; the walls fix y and yaw
-    dmap, pts = _corridor_with_pillar_face()
+    # prior at x = 10.0: the 16 face points pull x to 9.9; the walls fix y and yaw
+    dmap, pts = _corridor_with_face(16)
     prior = np.array([10.0, 1.5 + 0.03, 0.0])
     free = ScanMatcher(dmap).match(pts, prior)
-    tight = ScanMatcher(dmap).match(pts, prior, prior_std=(0.01, 0.01))
+    tight = ScanMatcher(dmap).match(pts, prior, prior_std=(0.005, 0.01))
     loose = ScanMatcher(dmap).match(pts, prior, prior_std=(10.0, 10.0))
-    assert abs(free.pose[0] - 9.9) < 0.01  # the scan alone follows the four points
+    assert abs(free.pose[0] - 9.9) < 0.01  # the scan alone follows the face points
     assert abs(loose.pose[0] - free.pose[0]) < 0.002  # a weak prior changes nothing
-    # MAP along x: four unit-gradient residuals against the prior's weight s2 / var, with s2
-    # the quantization variance res^2 / 12 (the residuals are ~0): x = 10 - 0.1 * 4 / (4 + w)
-    w = RES**2 / 12.0 / 0.01**2
-    assert abs(tight.pose[0] - (10.0 - 0.1 * 4.0 / (4.0 + w))) < 0.003
+    # MAP along x: 16 unit-gradient residuals against the prior's weight s2 / var, with s2
+    # the quantization variance res^2 / 12 (the residuals are ~0): x = 10 - 0.1 * 16 / (16 + w)
+    w = RES**2 / 12.0 / 0.005**2
+    assert abs(tight.pose[0] - (10.0 - 0.1 * 16.0 / (16.0 + w))) < 0.003
     for m in (free, tight, loose):  # across the corridor the walls decide
         assert abs(m.pose[1] - 1.5) < 0.003 and abs(m.pose[2]) < 0.003
     # the covariance is the scan's alone, whatever the prior
     assert np.allclose(np.diag(tight.covariance), np.diag(free.covariance), rtol=0.2)
+
+
+def test_a_direction_with_too_little_information_keeps_the_prior() -> None:
+    # 4 face points: 4 residuals' worth of information along x, below min_information (10)
+    dmap, pts = _corridor_with_face(4)
+    prior = np.array([10.0, 1.5 + 0.03, 0.0])
+    m = ScanMatcher(dmap).match(pts, prior)
+    assert abs(m.pose[0] - 10.0) < 1e-3  # along the corridor: the prior
+    assert abs(m.pose[1] - 1.5) < 0.003  # across it: the walls
+    assert m.covariance[0, 0] > 0.9 * ScanMatcher().config.max_std_m**2  # no information
+    assert m.covariance[1, 1] < 1e-3
+    # with the check off, the four points decide x
+    loose = ScanMatcher(dmap, config=MatcherConfig(min_information=0.0)).match(pts, prior)
+    assert abs(loose.pose[0] - 9.9) < 0.01

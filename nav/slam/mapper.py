@@ -105,6 +105,7 @@ class MapperConfig:
     no_return_clear_m: float = 4.0  # [m] a no-return beam clears this far
     grow_chunk_m: float = 8.0  # [m] margin added when the grid grows
     distance_max_m: float = 1.0  # [m] clip of the matching distance field
+    unknown_is_free: bool = False  # [-] match points in never-observed cells (see distance_map)
     subcell_planes: bool = True  # [-] match the finest level point-to-plane (surface_planes)
     hit_depth_m: float = 0.0  # [m] a hit marks the cell this far behind the endpoint (below)
     plane_window: int = 3  # [cells] odd window over which endpoints fit a cell's wall line
@@ -360,8 +361,17 @@ class LogOddsMapper:
     ) -> DistanceMap:
         """The matching target of the current map (cells above the log-odds ``threshold``,
         default ``occupied_log_odds``), optionally only a square window ``center_xy`` (2,) [m]
-        +- ``half_size_m`` [m] (cheaper on a large map)."""
+        +- ``half_size_m`` [m] (cheaper on a large map).
+
+        Never-observed cells farther than ``1.5`` cells from a wall get the field's maximum, so
+        a scan point there is no inlier: unknown space is not free space (unless
+        ``unknown_is_free``). Measured cause: the
+        points of a scan that see a wall farther than the map knows it (the leading points in
+        a corridor) were pulled back to the end of the mapped wall, and the pose with them,
+        by up to a truncation width per scan (a 1 m lag after 14 m of rack aisle).
+        """
         occ = self.occupied_mask(threshold)
+        unknown = ~self.observed
         origin = self.origin.copy()
         mom = self.moments
         if center_xy is not None and half_size_m is not None:
@@ -371,6 +381,7 @@ class LogOddsMapper:
             c0, r0 = int(np.clip(lo[0], 0, w - 1)), int(np.clip(lo[1], 0, h - 1))
             c1, r1 = int(np.clip(hi[0], c0 + 1, w)), int(np.clip(hi[1], r0 + 1, h))
             occ = occ[r0:r1, c0:c1]
+            unknown = unknown[r0:r1, c0:c1]
             mom = None if mom is None else mom[:, r0:r1, c0:c1]
             origin = origin + np.array([c0, r0]) * self.resolution
         dmap = DistanceMap.from_occupied(
@@ -379,6 +390,9 @@ class LogOddsMapper:
             (float(origin[0]), float(origin[1]), 0.0),
             self.config.distance_max_m,
         )
+        if not self.config.unknown_is_free:
+            far = unknown & (dmap.distance > 1.5 * self.resolution)
+            dmap.distance[far] = np.float32(self.config.distance_max_m)
         if mom is not None:
             cfg = self.config
             dmap.planes = surface_planes(

@@ -141,6 +141,10 @@ class MatcherConfig:
     min_std_m: float = 0.005  # [m] floor on the reported position standard deviation
     min_std_rad: float = 0.002  # [rad] floor on the reported yaw standard deviation
     max_std_m: float = 10.0  # [m] cap (degenerate directions, e.g. a featureless corridor)
+    # a position direction with less information than this many unit-gradient residuals (the
+    # eigenvalue of J^T J, rotation marginalized) is degenerate: the pose keeps the prior
+    # along it and reports no information there (solution remapping, Zhang et al. 2016)
+    min_information: float = 10.0  # [-]
     # correlative search (used when a search window is passed to ``match``)
     search_sigma_m: float = 0.07  # [m] width of the per-cell score exp(-d^2 / 2 sigma^2)
     search_depth: int = 3  # precomputation levels above the map resolution (2^depth cells)
@@ -617,7 +621,10 @@ class ScanMatcher:
             iters += it
         res = dmap.resolution
         sigma2 = max(ssq / max(n_in - 3, 1), res * res / 12.0)
-        cov = self._covariance(hess, sigma2)
+        degenerate = _degenerate_directions(hess, cfg.min_information)
+        for direction in degenerate:  # the scan does not see along it: keep the prior there
+            pose[:2] -= direction * float(direction @ (pose[:2] - anchor[:2]))
+        cov = self._covariance(hess, sigma2, degenerate)
         well = n_in >= max(cfg.min_inliers, 3) and np.linalg.cond(hess) < 1e8
         d, _, _, inside = _interp_distance(dmap, transform_points(pose, pts))
         score = float(np.where(inside, np.exp(-0.5 * (d / cfg.search_sigma_m) ** 2), 0.0).mean())
@@ -633,8 +640,11 @@ class ScanMatcher:
             search_score=search_score,
         )
 
-    def _covariance(self, hess: np.ndarray, sigma2: float) -> np.ndarray:
-        """``s sigma^2 H^-1`` with its eigenvalues clipped to the configured std floor/cap."""
+    def _covariance(
+        self, hess: np.ndarray, sigma2: float, degenerate: list[np.ndarray] = ()  # type: ignore[assignment]
+    ) -> np.ndarray:
+        """``s sigma^2 H^-1`` with its eigenvalues clipped to the configured std floor/cap;
+        along each ``degenerate`` (2,) unit direction of the position, the cap."""
         cfg = self.config
         vals, vecs = np.linalg.eigh(hess + 1e-12 * np.eye(3))
         vals = np.maximum(vals, 1e-12)
@@ -642,10 +652,31 @@ class ScanMatcher:
         cov = 0.5 * (cov + cov.T)
         lo = np.array([cfg.min_std_m, cfg.min_std_m, cfg.min_std_rad]) ** 2
         cov[np.diag_indices(3)] += lo
+        for direction in degenerate:
+            cov[:2, :2] += cfg.max_std_m**2 * np.outer(direction, direction)
         # cap: clip eigenvalues at the max variance
         vals, vecs = np.linalg.eigh(cov)
         vals = np.minimum(vals, cfg.max_std_m**2)
         return (vecs * vals) @ vecs.T
+
+
+def _degenerate_directions(hess: np.ndarray, min_information: float) -> list[np.ndarray]:
+    """Unit (2,) position directions along which a match's normal matrix ``hess`` (3, 3)
+    holds less than ``min_information``: the eigenvectors of its position block with the yaw
+    marginalized out (the Schur complement ``H_tt - H_ta H_aa^-1 H_at``).
+
+    Measured cause: in a rack aisle the walls are parallel lines and the position along
+    them is unobservable, but the ragged cells of a SLAM map and the wall-line fits of short
+    windows leave one or two residuals' worth of information there (eigenvalue 0.7-5 against
+    50-3000 across), enough for a 1-2 cm reported std while the match lags the truth
+    by ~1 cm per scan; the filter believed it over the IMU and the rotor drag.
+    """
+    if min_information <= 0.0:
+        return []
+    h_aa = hess[2, 2]
+    schur = hess[:2, :2] - np.outer(hess[:2, 2], hess[2, :2]) / h_aa if h_aa > 0 else hess[:2, :2]
+    vals, vecs = np.linalg.eigh(0.5 * (schur + schur.T))
+    return [vecs[:, i].copy() for i in range(2) if vals[i] < min_information]
 
 
 # ---------------------------------------------------------------------------------- synthetic
