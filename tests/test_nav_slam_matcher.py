@@ -139,11 +139,16 @@ def test_a_direction_with_too_little_information_keeps_the_prior() -> None:
     # 4 face points: 4 residuals' worth of information along x, below min_information (10)
     dmap, pts = _corridor_with_face(4)
     prior = np.array([10.0, 1.5 + 0.03, 0.0])
-    m = ScanMatcher(dmap).match(pts, prior)
+    m = ScanMatcher(dmap).match(pts, prior, prior_std=(1.0, 1.0))
     assert abs(m.pose[0] - 10.0) < 1e-3  # along the corridor: the prior
     assert abs(m.pose[1] - 1.5) < 0.003  # across it: the walls
     assert m.covariance[0, 0] > 0.9 * ScanMatcher().config.max_std_m**2  # no information
     assert m.covariance[1, 1] < 1e-3
     # with the check off, the four points decide x
-    loose = ScanMatcher(dmap, config=MatcherConfig(min_information=0.0)).match(pts, prior)
-    assert abs(loose.pose[0] - 9.9) < 0.01
+    for m in (
+        ScanMatcher(dmap, config=MatcherConfig(min_information=0.0)).match(
+            pts, prior, prior_std=(1.0, 1.0)
+        ),
+        ScanMatcher(dmap).match(pts, prior),  # without a motion prior, the scan alone
+    ):
+        assert abs(m.pose[0] - 9.9) < 0.01

@@ -141,9 +141,10 @@ class MatcherConfig:
     min_std_m: float = 0.005  # [m] floor on the reported position standard deviation
     min_std_rad: float = 0.002  # [rad] floor on the reported yaw standard deviation
     max_std_m: float = 10.0  # [m] cap (degenerate directions, e.g. a featureless corridor)
-    # a position direction with less information than this many unit-gradient residuals (the
-    # eigenvalue of J^T J, rotation marginalized) is degenerate: the pose keeps the prior
-    # along it and reports no information there (solution remapping, Zhang et al. 2016)
+    # with a motion prior (``prior_std``), a position direction with less information than
+    # this many unit-gradient residuals (the eigenvalue of J^T J, rotation marginalized) is
+    # degenerate: the pose keeps the prior along it and reports no information there
+    # (solution remapping, Zhang et al. 2016)
     min_information: float = 10.0  # [-]
     # correlative search (used when a search window is passed to ``match``)
     search_sigma_m: float = 0.07  # [m] width of the per-cell score exp(-d^2 / 2 sigma^2)
@@ -564,8 +565,9 @@ class ScanMatcher:
         prior_std
             (position, yaw) std of ``prior_pose`` (e.g. odometry's error since the last
             scan): Gauss-Newton then estimates the pose from the scan and this Gaussian prior
-            (see :func:`gauss_newton_level`); None: from the scan alone. The covariance is
-            the scan's alone (the caller already has the prior's information).
+            (see :func:`gauss_newton_level`), and along a position direction the scan does
+            not constrain (``min_information``) the pose is the prior's; None: from the scan
+            alone. The covariance is the scan's alone (the caller has the prior's information).
 
         Returns
         -------
@@ -621,7 +623,7 @@ class ScanMatcher:
             iters += it
         res = dmap.resolution
         sigma2 = max(ssq / max(n_in - 3, 1), res * res / 12.0)
-        degenerate = _degenerate_directions(hess, cfg.min_information)
+        degenerate = [] if prior_std is None else _degenerate_directions(hess, cfg.min_information)
         for direction in degenerate:  # the scan does not see along it: keep the prior there
             pose[:2] -= direction * float(direction @ (pose[:2] - anchor[:2]))
         cov = self._covariance(hess, sigma2, degenerate)
