@@ -462,6 +462,7 @@ def _drag_cruise(mu: float, speed: float, duration: float, rng: np.random.Genera
     from scipy.optimize import brentq
 
     g = 9.81
+
     # pitch th (nose down for +x): f_B = (-mu v cos th, 0, T) with R_y(th) f_B = (0, 0, g)
     def residual(th: float) -> float:
         fx = -mu * speed * math.cos(th)

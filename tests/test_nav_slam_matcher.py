@@ -142,7 +142,7 @@ def test_a_direction_with_too_little_information_keeps_the_prior() -> None:
     m = ScanMatcher(dmap).match(pts, prior, prior_std=(1.0, 1.0))
     assert abs(m.pose[0] - 10.0) < 1e-3  # along the corridor: the prior
     assert abs(m.pose[1] - 1.5) < 0.003  # across it: the walls
-    assert m.covariance[0, 0] > 0.9 * ScanMatcher().config.max_std_m**2  # no information
+    assert m.covariance[0, 0] > 0.9 * ScanMatcher().config.max_std_m ** 2  # no information
     assert m.covariance[1, 1] < 1e-3
     # with the check off, the four points decide x
     for m in (

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -306,9 +307,10 @@ def _gauss_newton_kernel(
     3x3 system solved by LU (a closed form loses the degenerate axis of a corridor to
     cancellation), with the prior term ``w (xi - a)`` added to the gradient and ``w`` to the
     diagonal, ``w = s2 / var`` (``s2`` the residual variance of the iteration, at least the
-    map's quantization variance; ``var`` <= 0: no prior). Grid coordinates of a world point ``q``: ``g = R(-oyaw) (q - o) / res``;
-    bilinear cells centre at ``g - 0.5``. Returns the pose, the last iteration's
-    accumulator (see :func:`_add_residual`) and the iteration count."""
+    map's quantization variance; ``var`` <= 0: no prior). Grid coordinates of a world point
+    ``q``: ``g = R(-oyaw) (q - o) / res``; bilinear cells centre at ``g - 0.5``. Returns
+    the pose, the last iteration's accumulator (see :func:`_add_residual`) and the iteration
+    count."""
     h, w = dist.shape
     co, so = math.cos(oyaw), math.sin(oyaw)
     inv = 1.0 / res
@@ -643,7 +645,7 @@ class ScanMatcher:
         )
 
     def _covariance(
-        self, hess: np.ndarray, sigma2: float, degenerate: list[np.ndarray] = ()  # type: ignore[assignment]
+        self, hess: np.ndarray, sigma2: float, degenerate: Sequence[np.ndarray] = ()
     ) -> np.ndarray:
         """``s sigma^2 H^-1`` with its eigenvalues clipped to the configured std floor/cap;
         along each ``degenerate`` (2,) unit direction of the position, the cap."""
