@@ -149,18 +149,22 @@ class SlamLocalizer:
         map_period_s: float = 1.0,  # [s]
         config: SlamConfig | None = None,
         map_error_std: tuple[float, float, float] = (0.03, 0.03, 0.008),  # [m, m, rad]
+        scan_rate_hz: float = 10.0,  # [Hz] the laser's scan rate
     ) -> None:
-        # at 10-40 Hz a submap's matching target changes little from one scan to the next:
-        # rebuild its distance field every 2nd scan (half the cost, no measurable loss)
-        # submaps of 2 x 60 scans (12 s at 10 Hz): each switch to a younger submap adds a
-        # random step to the front end's drift; with 2 x 40 the office loop's front end
-        # drifted 19.6 cm / 16.5 mrad, with 2 x 60 5.3 cm / 7.8 mrad (docs/slam.md)
+        # a submap's matching target changes little within 0.2 s of scans: rebuild its
+        # distance field that often (every 2nd scan at 10 Hz: half the cost, no measurable
+        # loss; every scan at 40 Hz made the UTM-30LX warehouse explore 6x slower than real
+        # time, a 60 m submap's field per scan)
+        # submaps of 2 x 6 s of scans: each switch to a younger submap adds a random step to
+        # the front end's drift; with 2 x 4 s the office loop's front end drifted 19.6 cm /
+        # 16.5 mrad, with 2 x 6 s 5.3 cm / 7.8 mrad (docs/slam.md)
         # the EKF's motion between two scans (the odometry of the front end) is off by 2-3 mm
         # and 0.3-1.6 mrad at 10 Hz (measured in the warehouse explore): the match's prior
         cfg = config or SlamConfig(resolution_m=resolution_m, max_range_m=max_range_m,
-                                   match_max_range_m=max_range_m, refresh_every=2,
-                                   scans_per_submap=60, odometry_std_m=0.005,
-                                   odometry_std_rad=0.003)  # fmt: skip
+                                   match_max_range_m=max_range_m,
+                                   refresh_every=max(1, round(0.2 * scan_rate_hz)),
+                                   scans_per_submap=max(1, round(6.0 * scan_rate_hz)),
+                                   odometry_std_m=0.005, odometry_std_rad=0.003)  # fmt: skip
         self.start_pose = np.asarray(start_pose, dtype=float)
         self.slam = SubmapSlam(cfg, self.start_pose)
         x0, y0 = self.start_pose[:2]
@@ -173,6 +177,12 @@ class SlamLocalizer:
         self._grid: OccupancyGrid | None = None
         self._grid_stamp = -math.inf
         self._stamp = 0.0
+        # the global map (planned on, and after landing the map of record) takes a scan every
+        # 0.1 s at most: a 40 Hz scanner's every scan cost 4x the mapping for no gain, and
+        # each rebuild after a loop closure grew with all of them (the UTM-30LX warehouse
+        # explore ran at 0.1x real time after 4 minutes)
+        self.map_insert_period_s = 0.1  # [s]
+        self._inserted_stamp = -math.inf
 
     def localize(
         self, points_xy: np.ndarray, kinds: np.ndarray, prior: np.ndarray, stamp: float = 0.0
@@ -194,7 +204,9 @@ class SlamLocalizer:
         if self.slam.n_optimizations != self._optimizations:
             self._rebuild_map()  # loop closed
         else:
-            self.mapper.update_kinds(pose, points_xy, kinds)
+            if stamp - self._inserted_stamp >= self.map_insert_period_s - 1e-9:
+                self.mapper.update_kinds(pose, points_xy, kinds)
+                self._inserted_stamp = stamp
         match = self.slam.last_match
         if match is None:
             return None
@@ -221,7 +233,9 @@ class SlamLocalizer:
     def _rebuild_map(self) -> None:
         """The global map rebuilt from the pose graph's latest optimization."""
         self._optimizations = self.slam.n_optimizations
-        self.mapper = self.slam.build_map(self.slam.poses())
+        self.mapper = self.slam.build_map(
+            self.slam.poses(), min_period_s=self.map_insert_period_s
+        )
         self._grid = None
 
 

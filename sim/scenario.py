@@ -234,7 +234,10 @@ def build_simulation(
         localizer: MapLocalizer | SlamLocalizer = MapLocalizer(map_file.grid)
     else:
         localizer = SlamLocalizer(
-            np.array([x0, y0, yaw0]), map_file.grid.resolution, lidar_profile.range_max_m
+            np.array([x0, y0, yaw0]),
+            map_file.grid.resolution,
+            lidar_profile.range_max_m,
+            scan_rate_hz=lidar_profile.rate_hz,
         )
     navigator = Navigator(
         ekf,

@@ -20,6 +20,7 @@ The pipeline (after Cartographer's 2D design, Hess et al. 2016, with Hector's ma
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -420,14 +421,23 @@ class SubmapSlam:
         cfg = dataclasses.replace(self.config.mapper, subcell_planes=False, hit_depth_m=0.5 * res)
         return LogOddsMapper(cfg, origin_xy, size_m)
 
-    def build_map(self, poses: np.ndarray, progress: Callable[[int], None] | None = None):
-        """A LogOddsMapper with every scan inserted at ``poses`` (S, 3)."""
+    def build_map(
+        self,
+        poses: np.ndarray,
+        progress: Callable[[int], None] | None = None,
+        min_period_s: float = 0.0,  # [s] skip scans closer than this to the last inserted
+    ):
+        """A LogOddsMapper with the scans inserted at ``poses`` (S, 3): every scan, or one
+        every ``min_period_s`` of scan time."""
         r = self.config.mapper.grow_chunk_m  # [m] margin; the grid grows to the scans
         lo = poses[:, :2].min(axis=0) - r
         hi = poses[:, :2].max(axis=0) + r
         mapper = self.map_mapper((lo[0], lo[1]), (hi[0] - lo[0], hi[1] - lo[1]))
+        last = -math.inf
         for k, (pts, kinds) in enumerate(self.scans):
-            mapper.update_kinds(poses[k], pts, kinds)
+            if self.stamps[k] - last >= min_period_s - 1e-9:
+                mapper.update_kinds(poses[k], pts, kinds)
+                last = self.stamps[k]
             if progress is not None:
                 progress(k)
         return mapper
