@@ -233,9 +233,7 @@ class SlamLocalizer:
     def _rebuild_map(self) -> None:
         """The global map rebuilt from the pose graph's latest optimization."""
         self._optimizations = self.slam.n_optimizations
-        self.mapper = self.slam.build_map(
-            self.slam.poses(), min_period_s=self.map_insert_period_s
-        )
+        self.mapper = self.slam.build_map(self.slam.poses(), min_period_s=self.map_insert_period_s)
         self._grid = None
 
 
