@@ -76,6 +76,7 @@ class EkfConfig:
     drag_per_mass: tuple[float, float] = (0.0, 0.0)  # [1/s] mu = k/m along x_B, y_B
     drag_window_s: float = 0.05  # [s] readings averaged into one update
     drag_model_std: float = 0.02  # [m/s^2] model error of the mean (non-linear drag, lag)
+    drag_coefficient_rel_std: float = 0.1  # [-] relative error of mu (adds mu |v_B| times it)
     drag_min_height: float = 0.3  # [m] body origin above the floor: airborne
     # on the ground (after landing)
     rest_velocity_std: float = 0.02  # [m/s] zero-velocity pseudo-measurement
@@ -520,7 +521,9 @@ class ErrorStateEkf:
             y, H, R = em.pose_model(x, msg.pose, msg.covariance)
         elif sensor == "drag":
             assert isinstance(msg, tuple)
-            y, H, R = em.drag_model(x, msg[0], cfg.drag_per_mass, msg[1])
+            y, H, R = em.drag_model(
+                x, msg[0], cfg.drag_per_mass, msg[1], cfg.drag_coefficient_rel_std
+            )
         elif sensor == "rest":
             assert isinstance(msg, float)
             y, H, R = em.rest_model(x, msg, cfg.rest_velocity_std, cfg.rest_height_std)

@@ -555,7 +555,11 @@ def rest_model(
 
 
 def drag_model(
-    x: np.ndarray, accel_xy: np.ndarray, drag_per_mass: tuple[float, float], variance: float
+    x: np.ndarray,
+    accel_xy: np.ndarray,
+    drag_per_mass: tuple[float, float],
+    variance: float,
+    coefficient_rel_std: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rotor drag: the accelerometer's body x/y reading in flight (multirotor drag fusion).
 
@@ -581,6 +585,9 @@ def drag_model(
         (mu_x, mu_y) [1/s].
     variance
         Noise variance of the mean [m^2/s^4] (sensor noise over the window plus model error).
+    coefficient_rel_std
+        Relative error of ``mu`` [-]: adds ``(coefficient_rel_std mu_i v_B,i)^2`` per axis (an
+        identified coefficient is off by ~10 %; the drag it predicts is off in proportion).
 
     Returns
     -------
@@ -596,7 +603,8 @@ def drag_model(
     H[:, V_] = -mu[:, None] * r.T[:2]
     H[:, TH_] = -mu[:, None] * skew[:2]
     H[0, 12] = H[1, 13] = 1.0
-    return np.asarray(accel_xy, dtype=float) - h, H, np.eye(2) * variance
+    R = np.diag(variance + (coefficient_rel_std * mu * vb[:2]) ** 2)
+    return np.asarray(accel_xy, dtype=float) - h, H, R
 
 
 def altimeter_model(

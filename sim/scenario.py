@@ -3,7 +3,10 @@
 A :class:`ScenarioConfig` (defaults, overridden by ``--config FILE.yaml`` and by flags) and a
 map file become a wired :class:`sim.runner.Simulation`: the true world, vehicle and sensors,
 and the flight software (navigator, mission, controller) configured from the sensors'
-datasheet values and the nominal vehicle, never from the truth.
+datasheet values and the nominal vehicle, never from the truth (the nominal vehicle and the
+rotor-drag coefficient the EKF uses are the profile's own, as a controller designer and a
+drag identification from flight logs would have them; the EKF takes the coefficient as 10 %
+uncertain).
 """
 
 from __future__ import annotations

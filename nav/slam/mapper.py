@@ -365,10 +365,10 @@ class LogOddsMapper:
 
         Never-observed cells farther than ``1.5`` cells from a wall get the field's maximum, so
         a scan point there is no inlier: unknown space is not free space (unless
-        ``unknown_is_free``). Measured cause: the
-        points of a scan that see a wall farther than the map knows it (the leading points in
-        a corridor) were pulled back to the end of the mapped wall, and the pose with them,
-        by up to a truncation width per scan (a 1 m lag after 14 m of rack aisle).
+        ``unknown_is_free``). Measured cause: the points of a scan that see a wall farther
+        than the map knows it (the leading points in a corridor) were pulled back to the end
+        of the mapped wall, and the pose with them (warehouse explores, 4 seeds: median ATE
+        0.45 m with unknown space matched as free, 0.20 m without).
         """
         occ = self.occupied_mask(threshold)
         unknown = ~self.observed
