@@ -180,7 +180,7 @@ class SlamLocalizer:
         # the global map (planned on, and after landing the map of record) takes a scan every
         # 0.1 s at most: a 40 Hz scanner's every scan cost 4x the mapping for no gain, and
         # each rebuild after a loop closure grew with all of them (the UTM-30LX warehouse
-        # explore ran at 0.1x real time after 4 minutes)
+        # explore had not reached 300 simulated s after 45 min of CPU)
         self.map_insert_period_s = 0.1  # [s]
         self._inserted_stamp = -math.inf
 
