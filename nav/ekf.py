@@ -207,6 +207,7 @@ class ErrorStateEkf:
         self._history: deque[_Step] = deque()
         self._counters = {s: _SensorCounters(0.0) for s in _UPDATES}
         self._q_cache: dict[float, np.ndarray] = {}  # dt [s] -> (15, 15) Q
+        self._drag_on = any(config.drag_per_mass)  # rotor-drag fusion configured
         self._drag_sum = [0.0, 0.0]  # [m/s^2] accelerometer x, y summed over the window
         self._drag_n = 0  # readings in the window
         self._drag_t0 = math.nan  # [s] window start
@@ -372,7 +373,7 @@ class ErrorStateEkf:
         self._dt = dt
         self._gyro, self._accel = gyro, accel
         self._push_step()
-        if self.config.drag_per_mass != (0.0, 0.0):
+        if self._drag_on:
             self._accumulate_drag(accel)
 
     def _accumulate_drag(self, accel: np.ndarray) -> None:

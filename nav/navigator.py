@@ -39,7 +39,7 @@ from nav.msgs import (
 )
 from nav.slam.mapper import WALL, project_scan
 from nav.slam.matcher import DistanceMap, ScanMatch, ScanMatcher
-from nav.slam.offline import SlamConfig, SubmapSlam
+from nav.slam.offline import SlamConfig, SubmapSlam, scan_due
 from nav.slam.posegraph import relative_pose
 
 
@@ -203,10 +203,9 @@ class SlamLocalizer:
         self._stamp = stamp
         if self.slam.n_optimizations != self._optimizations:
             self._rebuild_map()  # loop closed
-        else:
-            if stamp - self._inserted_stamp >= self.map_insert_period_s - 1e-9:
-                self.mapper.update_kinds(pose, points_xy, kinds)
-                self._inserted_stamp = stamp
+        elif scan_due(stamp, self._inserted_stamp, self.map_insert_period_s):
+            self.mapper.update_kinds(pose, points_xy, kinds)
+            self._inserted_stamp = stamp
         match = self.slam.last_match
         if match is None:
             return None

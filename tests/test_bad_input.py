@@ -14,10 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from floorplan_helpers import write_walled_map
 
-from maps.environment import Environment
-from maps.grid import OccupancyGrid
-from maps.io import write_map
 from sim.cli import main
 
 GOOD_START = ["--start", "1.0,7.5,0"]
@@ -35,11 +33,7 @@ def _write(path: Path, text: str | bytes) -> Path:
 
 
 def _good_map(d: Path) -> Path:
-    s = np.zeros((40, 40))
-    s[:3, :] = s[-3:, :] = s[:, :3] = s[:, -3:] = 100
-    y, _ = write_map(d / "good.yaml", OccupancyGrid.from_states(s, 0.05),
-                     environment=Environment(0.0, 2.6))  # fmt: skip
-    return y
+    return write_walled_map(d / "good.yaml", np.zeros((40, 40)), wall_cells=3)
 
 
 def _map_yaml(d: Path, body: str, image: bytes | None = b"P5\n4 4\n255\n" + bytes(16)) -> Path:

@@ -9,10 +9,9 @@ import math
 
 import numpy as np
 import pytest
+from floorplan_helpers import write_walled_map
 
-from maps.environment import Environment
-from maps.grid import OccupancyGrid
-from maps.io import read_map, write_map
+from maps.io import read_map
 from nav.planning import ConfigurationSpace
 from sim import eval as ev
 from sim.cli import main
@@ -21,13 +20,9 @@ from sim.cli import main
 def _room(path, pillar: bool = True):  # noqa: ANN001, ANN202
     """A 6 x 4 m room at 5 cm/cell with 0.2 m walls (and a 0.5 x 1 m pillar)."""
     s = np.zeros((80, 120))
-    s[:4, :] = s[-4:, :] = 100
-    s[:, :4] = s[:, -4:] = 100
     if pillar:
         s[30:50, 70:80] = 100
-    yaml_path, _ = write_map(path, OccupancyGrid.from_states(s, 0.05),
-                             environment=Environment(0.0, 2.6))  # fmt: skip
-    return yaml_path
+    return write_walled_map(path, s)
 
 
 @pytest.fixture(scope="module")

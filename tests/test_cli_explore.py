@@ -8,24 +8,17 @@ import sys
 
 import numpy as np
 import pytest
-
-from maps.environment import Environment
-from maps.grid import OccupancyGrid
-from maps.io import write_map
+from floorplan_helpers import write_walled_map
 
 
 def _two_rooms(path):  # noqa: ANN001, ANN202
     """Two 4 x 4 m rooms side by side at 5 cm/cell, 0.2 m walls, a 1 m door between them,
     and a 0.4 x 0.4 m pillar in the far room (hidden from the start)."""
     s = np.zeros((88, 168))
-    s[:4, :] = s[-4:, :] = 100
-    s[:, :4] = s[:, -4:] = 100
     s[:, 82:86] = 100  # the dividing wall ...
     s[34:54, 82:86] = 0  # ... with its door
     s[40:48, 120:128] = 100
-    yaml_path, _ = write_map(path, OccupancyGrid.from_states(s, 0.05),
-                             environment=Environment(0.0, 2.6))  # fmt: skip
-    return yaml_path
+    return write_walled_map(path, s)
 
 
 @pytest.fixture(scope="module")

@@ -378,13 +378,13 @@ def _gauss_newton_kernel(
         if acc[10] < 3.0:
             break
         s2 = max(acc[9] / max(acc[10] - 3.0, 1.0), res * res / 12.0)
-        dm = damping + (s2 / var_m if var_m > 0.0 else 0.0)
-        dr = damping + (s2 / var_rad if var_rad > 0.0 else 0.0)
+        wm = s2 / var_m if var_m > 0.0 else 0.0  # the prior's weights
+        wr = s2 / var_rad if var_rad > 0.0 else 0.0
+        dm, dr = damping + wm, damping + wr
         mat = np.array([[acc[0] + dm, acc[1], acc[2]], [acc[1], acc[3] + dm, acc[4]],
                         [acc[2], acc[4], acc[5] + dr]])  # fmt: skip
         dth = (th - ath + math.pi) % (2.0 * math.pi) - math.pi
-        grad = np.array([acc[6] + (dm - damping) * (x - ax), acc[7] + (dm - damping) * (y - ay),
-                         acc[8] + (dr - damping) * dth])  # fmt: skip
+        grad = np.array([acc[6] + wm * (x - ax), acc[7] + wm * (y - ay), acc[8] + wr * dth])
         step = np.linalg.solve(mat, -grad)  # LU: exact for singular axes
         sx, sy, st = step[0], step[1], step[2]
         if not (math.isfinite(sx) and math.isfinite(sy) and math.isfinite(st)):

@@ -435,12 +435,18 @@ class SubmapSlam:
         mapper = self.map_mapper((lo[0], lo[1]), (hi[0] - lo[0], hi[1] - lo[1]))
         last = -math.inf
         for k, (pts, kinds) in enumerate(self.scans):
-            if self.stamps[k] - last >= min_period_s - 1e-9:
+            if scan_due(self.stamps[k], last, min_period_s):
                 mapper.update_kinds(poses[k], pts, kinds)
                 last = self.stamps[k]
             if progress is not None:
                 progress(k)
         return mapper
+
+
+def scan_due(stamp: float, last: float, period_s: float) -> bool:
+    """True when a scan at ``stamp`` [s] is at least ``period_s`` after the ``last`` one taken
+    (to within the rounding of summed scan periods): one scan per period."""
+    return stamp - last >= period_s - 1e-9
 
 
 def scan_points(
