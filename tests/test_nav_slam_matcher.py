@@ -10,6 +10,9 @@ from nav.slam.matcher import (
     DistanceMap,
     MatcherConfig,
     ScanMatcher,
+    _position_information,
+    _sampled_curvature,
+    gauss_newton_level,
     measure_scan_match_scans_per_s,
     raycast_occupied,
     synthetic_room,
@@ -152,3 +155,38 @@ def test_a_direction_with_too_little_information_keeps_the_prior() -> None:
         ScanMatcher(dmap).match(pts, prior),  # without a motion prior, the scan alone
     ):
         assert abs(m.pose[0] - 9.9) < 0.01
+
+
+def test_sampled_curvature_counts_the_points_a_shift_moves_off_their_wall() -> None:
+    # at the pose where every point lies on a cell row (d = 0), a shift of h moves each point
+    # that is not along its wall to d = h: curvature (2 * 0.5 n h^2) / h^2 = n
+    dmap, pts = _corridor_with_face(16)
+    pose = np.array([9.9, 1.5, 0.0])
+    k = _sampled_curvature(dmap, pts, pose, np.eye(2), 0.1, 0.2)
+    assert abs(k[0] - 16.0) < 0.5  # along x only the 16 face points leave their wall
+    assert k[1] > 400.0  # across: the 400 wall points (and the face's ends)
+
+
+def test_a_ragged_wall_row_gives_no_information_along_itself() -> None:
+    # walls along x drawn as cell rows that step randomly between two rows (a SLAM map's
+    # walls); the scan sees straight walls. Gauss-Newton's local normal matrix finds tens of
+    # residuals' worth of information along x, the cost over two cells none: with a motion
+    # prior the match keeps the prior along x and reports no information there
+    rng = np.random.default_rng(0)
+    occ = np.zeros((60, 400), dtype=bool)
+    cols = np.arange(400)
+    occ[10 + rng.integers(0, 2, 400), cols] = True
+    occ[50 + rng.integers(0, 2, 400), cols] = True
+    dmap = DistanceMap.from_occupied(occ, RES)
+    x = np.linspace(-4.0, 4.0, 200)
+    pts = np.concatenate([np.stack([x, np.full_like(x, -0.95)], 1),
+                          np.stack([x, np.full_like(x, 1.05)], 1)])  # fmt: skip
+    pts += rng.normal(0.0, 0.01, pts.shape)
+    prior = np.array([10.0, 1.5, 0.0])
+    pose, hess, *_ = gauss_newton_level(dmap, pts, prior, 0.05, 10, planes=True)
+    local, vecs = _position_information(hess)
+    assert abs(vecs[0, 0]) > 0.99 and local[0] > 2.0 * MatcherConfig().min_information
+    assert _sampled_curvature(dmap, pts, pose, vecs, 0.1, 0.2)[0] < 1.0
+    m = ScanMatcher(dmap).match(pts, prior + np.array([0.0, 0.02, 0.0]), prior_std=(0.005, 0.003))
+    assert abs(m.pose[0] - 10.0) < 1e-3 and abs(m.pose[1] - 1.5) < 0.01
+    assert m.covariance[0, 0] > 0.9 * MatcherConfig().max_std_m ** 2

@@ -147,6 +147,10 @@ class MatcherConfig:
     # degenerate: the pose keeps the prior along it and reports no information there
     # (solution remapping, Zhang et al. 2016)
     min_information: float = 10.0  # [-]
+    # ... measured twice: the Gauss-Newton normal matrix (local, cell scale) and the cost's
+    # curvature over +-this step along each direction (a ragged wall-cell row gives the first
+    # but not the second); the smaller one counts
+    information_step_m: float = 0.1  # [m]
     # correlative search (used when a search window is passed to ``match``)
     search_sigma_m: float = 0.07  # [m] width of the per-cell score exp(-d^2 / 2 sigma^2)
     search_depth: int = 3  # precomputation levels above the map resolution (2^depth cells)
@@ -625,7 +629,7 @@ class ScanMatcher:
             iters += it
         res = dmap.resolution
         sigma2 = max(ssq / max(n_in - 3, 1), res * res / 12.0)
-        degenerate = [] if prior_std is None else _degenerate_directions(hess, cfg.min_information)
+        degenerate = [] if prior_std is None else self._degenerate_directions(dmap, pts, pose, hess)
         for direction in degenerate:  # the scan does not see along it: keep the prior there
             pose[:2] -= direction * float(direction @ (pose[:2] - anchor[:2]))
         cov = self._covariance(hess, sigma2, degenerate)
@@ -643,6 +647,21 @@ class ScanMatcher:
             score=score if pts.shape[0] else 0.0,
             search_score=search_score,
         )
+
+    def _degenerate_directions(
+        self, dmap: DistanceMap, pts: np.ndarray, pose: np.ndarray, hess: np.ndarray
+    ) -> list[np.ndarray]:
+        """Unit (2,) position directions that a match of (N, 2) body points ``pts`` at
+        ``pose`` (3,) with normal matrix ``hess`` (3, 3) does not see: the smaller of the
+        local information (``_position_information``) and the cost's curvature over
+        ``information_step_m`` (``_sampled_curvature``) is below ``min_information``."""
+        cfg = self.config
+        local, vecs = _position_information(hess)
+        sampled = _sampled_curvature(
+            dmap, pts, pose, vecs, cfg.information_step_m, max(cfg.truncation_m)
+        )
+        info = np.minimum(local, sampled)
+        return [vecs[:, i].copy() for i in range(2) if info[i] < cfg.min_information]
 
     def _covariance(
         self, hess: np.ndarray, sigma2: float, degenerate: Sequence[np.ndarray] = ()
@@ -664,23 +683,52 @@ class ScanMatcher:
         return (vecs * vals) @ vecs.T
 
 
-def _degenerate_directions(hess: np.ndarray, min_information: float) -> list[np.ndarray]:
-    """Unit (2,) position directions along which a match's normal matrix ``hess`` (3, 3)
-    holds less than ``min_information``: the eigenvectors of its position block with the yaw
-    marginalized out (the Schur complement ``H_tt - H_ta H_aa^-1 H_at``).
+def _position_information(hess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (2,) ascending and unit eigenvectors (2, 2) (columns) of a match's normal
+    matrix ``hess`` (3, 3) for the position with the yaw marginalized out (the Schur
+    complement ``H_tt - H_ta H_aa^-1 H_at``): the information per direction in unit-gradient
+    residuals.
 
-    Measured cause: in a rack aisle the walls are parallel lines and the position along
-    them is unobservable, but the ragged cells of a SLAM map and the wall-line fits of short
-    windows leave one or two residuals' worth of information there (eigenvalue 0.7-5 against
-    50-3000 across), enough for a 1-2 cm reported std while the match lags the truth
+    Measured cause of its use: in a rack aisle the walls are parallel lines and the position
+    along them is unobservable, but the ragged cells of a SLAM map and the wall-line fits of
+    short windows leave one or two residuals' worth of information there (eigenvalue 0.7-5
+    against 50-3000 across), enough for a 1-2 cm reported std while the match lags the truth
     by ~1 cm per scan; the filter believed it over the IMU and the rotor drag.
     """
-    if min_information <= 0.0:
-        return []
     h_aa = hess[2, 2]
     schur = hess[:2, :2] - np.outer(hess[:2, 2], hess[2, :2]) / h_aa if h_aa > 0 else hess[:2, :2]
     vals, vecs = np.linalg.eigh(0.5 * (schur + schur.T))
-    return [vecs[:, i].copy() for i in range(2) if vals[i] < min_information]
+    return np.maximum(vals, 0.0), vecs
+
+
+def _sampled_curvature(
+    dmap: DistanceMap,
+    pts: np.ndarray,
+    pose: np.ndarray,
+    directions: np.ndarray,
+    step_m: float,
+    truncation_m: float,
+) -> np.ndarray:
+    """Curvature (K,) of the cost ``C = 0.5 sum_i min(d_i, w)^2`` of (N, 2) body points
+    ``pts`` at ``pose`` (3,) along the K unit position directions (columns of ``directions``
+    (2, K)), by central differences ``(C(+h) + C(-h) - 2 C(0)) / h^2`` with ``h = step_m``,
+    the yaw held; points off the map count ``w``. In the units of ``J^T J`` (unit-gradient
+    residuals), clipped at 0.
+
+    A ragged row of wall cells along a straight wall gives each point a local gradient along
+    the wall, and so information in ``J^T J``, but shifting the whole scan along it by a
+    couple of cells leaves the sum of the residuals unchanged: the curvature over that scale
+    is what the scan really holds.
+    """
+    k = directions.shape[1]
+    offsets = np.concatenate([np.zeros((1, 2)), step_m * directions.T, -step_m * directions.T])
+    world = transform_points(pose, pts)
+    shifted = (world[None, :, :] + offsets[:, None, :]).reshape(-1, 2)
+    d, _, _, inside = _interp_distance(dmap, shifted)
+    d = np.where(inside, np.minimum(d, truncation_m), truncation_m).reshape(1 + 2 * k, -1)
+    cost = 0.5 * np.sum(d * d, axis=1)
+    curvature = (cost[1 : 1 + k] + cost[1 + k :] - 2.0 * cost[0]) / (step_m * step_m)
+    return np.maximum(curvature, 0.0)
 
 
 # ---------------------------------------------------------------------------------- synthetic
