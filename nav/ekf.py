@@ -432,6 +432,24 @@ class ErrorStateEkf:
         """Fuse a compass reading at its stamp; True when it was accepted."""
         return self._add("compass", reading.stamp, reading)
 
+    def compass_heading(self, reading: CompassReading) -> tuple[float, float] | None:
+        """The reading's own tilt-compensated heading: (yaw in W [rad], std [rad]), with the
+        filter's current roll and pitch (``psi_m = psi_hat + y`` of
+        :func:`nav.ekf_models.compass_model`); None in a field too weak to use."""
+        cfg = self.config
+        x = self._x
+        y, _, R, horizontal = em.compass_model(
+            x,
+            np.asarray(reading.field, dtype=float),
+            cfg.declination,
+            cfg.compass_field_std,
+            cfg.compass_heading_std,
+        )
+        if horizontal < cfg.compass_min_horizontal_field:
+            return None
+        yaw = em.euler_from_matrix(em.quat_to_matrix(x[6:10]))[2]
+        return float(em.wrap_angle(yaw + y[0])), math.sqrt(float(R[0, 0]))
+
     def add_range(self, reading: RangeReading) -> bool:
         """Fuse an IR altimeter reading at its stamp (only when valid and not too tilted)."""
         return self._add("altimeter", reading.stamp, reading)

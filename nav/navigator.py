@@ -66,6 +66,10 @@ class Localizer(Protocol):
         seeded by ``prior`` (3,) (the EKF pose at ``stamp`` [s]); None when it fails."""
         ...
 
+    def add_heading(self, stamp: float, yaw: float) -> None:
+        """An absolute heading (the compass's own, in W [rad]) at ``stamp`` [s]."""
+        ...
+
     def map(self) -> OccupancyGrid:
         """The map localized against."""
         ...
@@ -109,6 +113,9 @@ class MapLocalizer:
         """
         result = self.matcher.match(points_xy[kinds == WALL], prior)
         return result if result.inlier_fraction >= self.min_inlier_fraction else None
+
+    def add_heading(self, stamp: float, yaw: float) -> None:
+        """Unused: the floorplan fixes the heading (the EKF fuses the compass itself)."""
 
     def map(self) -> OccupancyGrid:
         """The floorplan."""
@@ -183,6 +190,14 @@ class SlamLocalizer:
         # explore had not reached 300 simulated s after 45 min of CPU)
         self.map_insert_period_s = 0.1  # [s]
         self._inserted_stamp = -math.inf
+        # the compass's own heading is a prior on each pose-graph node: without it the
+        # front end's heading drifted 1-2 deg in a minute of the warehouse (docs/slam.md).
+        # Its std per node (~3 nodes/s) is not the filter's white-noise equivalent at 50 Hz
+        # (0.1 rad): 0.03 rad, so that anomalies (0.25-0.4 rad) are 8-13 sigma outliers of
+        # the graph's robust loss while the priors hold the heading to ~0.5 deg
+        self.heading_max_age_s = 0.1  # [s] an older heading is not used for a scan
+        self.heading_std = 0.03  # [rad]
+        self._heading: tuple[float, float] | None = None  # (stamp, yaw)
 
     def localize(
         self, points_xy: np.ndarray, kinds: np.ndarray, prior: np.ndarray, stamp: float = 0.0
@@ -199,7 +214,10 @@ class SlamLocalizer:
             # mission lands, instead of a map growing to the diverged pose
             return None
         self._prev_prior = prior.copy()
-        pose = self.slam.add_scan(stamp, points_xy, kinds, odom)
+        heading = None
+        if self._heading is not None and abs(stamp - self._heading[0]) <= self.heading_max_age_s:
+            heading = (self._heading[1], self.heading_std)
+        pose = self.slam.add_scan(stamp, points_xy, kinds, odom, heading)
         self._stamp = stamp
         if self.slam.n_optimizations != self._optimizations:
             self._rebuild_map()  # loop closed
@@ -213,6 +231,10 @@ class SlamLocalizer:
         # error, which the pose measurement must include to keep the EKF consistent
         cov = match.covariance + np.diag(np.square(self.map_error_std))
         return dataclasses.replace(match, pose=pose, covariance=cov)
+
+    def add_heading(self, stamp: float, yaw: float) -> None:
+        """Keep the latest compass heading: the next scan's node gets it as a prior."""
+        self._heading = (float(stamp), float(yaw))
 
     def map(self) -> OccupancyGrid:
         """The map built so far (refreshed every ``map_period_s``)."""
@@ -305,7 +327,10 @@ class Navigator:
         if not self.ekf.initialized:
             self._align_compass.append(reading)
             return
-        self.ekf.add_compass(reading)
+        if self.ekf.add_compass(reading):  # a reading the filter accepts is a heading prior
+            heading = self.ekf.compass_heading(reading)
+            if heading is not None:
+                self.localizer.add_heading(reading.stamp, heading[0])
         self._estimate = None
 
     def add_range(self, reading: RangeReading) -> None:

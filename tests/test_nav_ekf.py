@@ -501,3 +501,20 @@ def test_rotor_drag_fusion_pulls_a_velocity_error_back(drag_fusion: bool) -> Non
         assert ekf.last_update["drag"].accepted
     else:
         assert err > 0.25, err  # nothing observes the velocity
+
+
+def test_compass_heading_is_the_readings_own_tilt_compensated_yaw() -> None:
+    # the filter believes yaw 0.3 with the true roll and pitch; the field read at yaw 0.5:
+    # the reading's own heading is 0.5, whatever the filter's yaw
+    roll, pitch = 0.08, -0.05
+    ekf = ErrorStateEkf(EkfConfig(declination=0.0))
+    q_est = em.quat_from_euler(roll, pitch, 0.3)
+    ekf.initialize(0.0, np.zeros(3), np.zeros(3), q_est, np.eye(15) * 1e-4)
+    r_true = em.quat_to_matrix(em.quat_from_euler(roll, pitch, 0.5))
+    yaw, std = ekf.compass_heading(CompassReading(0.0, r_true.T @ FIELD_W))
+    assert yaw == pytest.approx(0.5, abs=1e-9)
+    cfg = EkfConfig()
+    expected = math.hypot(cfg.compass_heading_std, cfg.compass_field_std / 20.0)  # |u_xy| 20
+    assert std == pytest.approx(expected, rel=1e-3)
+    # no usable horizontal field: no heading
+    assert ekf.compass_heading(CompassReading(0.0, np.array([0.0, 0.0, -40.0]))) is None

@@ -153,6 +153,47 @@ def test_slam_localizer_does_not_map_a_diverged_filter_motion() -> None:
     assert len(loc.slam.local) == 2
 
 
+def _box_scan(x: float, half_m: float = 2.0, n: int = 360) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 2) body points and (n,) kinds of a level scan at (x, 0), yaw 0, inside the square
+    room |x|, |y| <= ``half_m`` [m]."""
+    ang = np.linspace(-np.pi, np.pi, n, endpoint=False)
+    c, s = np.cos(ang), np.sin(ang)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx = np.where(np.abs(c) > 1e-9, (np.sign(c) * half_m - x) / c, np.inf)
+        ty = np.where(np.abs(s) > 1e-9, np.sign(s) * half_m / s, np.inf)
+    r = np.minimum(tx, ty)
+    return np.stack([r * c, r * s], axis=1), np.full(n, WALL, np.int8)
+
+
+def test_slam_localizer_puts_compass_headings_on_its_nodes() -> None:
+    from nav.navigator import SlamLocalizer
+
+    # flying back and forth in a square room whose scans say yaw 0, with a compass that reads
+    # 0.05 rad: every node gets the heading prior and every 5th one optimizes the graph. The
+    # room never leaves the first submap, whose anchor is the fixed start (yaw 0): each node
+    # is held there by its submap edge (0.005 rad) against its prior (0.03 rad), so its yaw
+    # is at most the weighted mean 0.05 w_h / (w_h + w_e), less with the chain edges
+    loc = SlamLocalizer(np.array([0.0, 0.0, 0.0]))
+    loc.slam.config.optimize_every_headings = 5
+    xs = np.concatenate([np.arange(0.0, 1.5, 0.35), np.arange(1.4, -1.5, -0.35)])
+    for k, x in enumerate(xs):
+        loc.add_heading(0.1 * k, 0.05)
+        pts, kinds = _box_scan(float(x))
+        loc.localize(pts, kinds, np.array([x, 0.0, 0.0]), 0.1 * k)
+    g = loc.slam.graph
+    assert len(g.headings) == len(loc.slam.node_ids) >= 10
+    assert loc.slam.n_optimizations >= 2
+    yaw = np.array(g.poses)[loc.slam.node_ids[-1], 2]
+    w_h, w_e = 1.0 / loc.heading_std**2, 1.0 / loc.slam.config.local_sigma[2] ** 2
+    assert 0.0003 < yaw < 1.05 * 0.05 * w_h / (w_h + w_e)
+    # a heading older than heading_max_age_s is not used
+    n = len(g.headings)
+    loc.add_heading(0.0, 0.05)
+    pts, kinds = _box_scan(1.2)
+    loc.localize(pts, kinds, np.array([1.2, 0.0, 0.0]), 0.1 * len(xs) + 1.0)
+    assert len(g.headings) == n
+
+
 @pytest.mark.parametrize("unknown_is_free", [False, True])
 def test_matching_target_treats_never_observed_space_as_no_match(unknown_is_free: bool) -> None:
     # a wall at y = 5.05 seen from (1.05, 3.05) between x = 2.05 and 4.05 only

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from nav.slam.posegraph import PoseGraph, compose, relative_pose
 
@@ -73,3 +74,31 @@ def test_analytic_jacobian_matches_finite_differences() -> None:
     )  # fmt: skip
     assert np.allclose(jac(v).toarray(), num, atol=1e-6)
     assert jac(v).shape == (18, 12)  # node 0 is the fixed anchor
+
+
+def test_heading_priors_take_out_a_heading_drift() -> None:
+    # one free node after the fixed one: the odometry says +0.1 rad (sigma 0.01), a heading
+    # prior says 0 (sigma 0.02): the weighted mean, 0.1 * 0.02^2 / (0.01^2 + 0.02^2) = 0.08
+    g = PoseGraph(loss="linear")
+    g.add_node(np.zeros(3))
+    g.add_node(np.array([1.0, 0.0, 0.1]))
+    g.add_edge(0, 1, np.array([1.0, 0.0, 0.1]), sigma=(0.01, 0.01, 0.01))
+    g.add_heading(1, 0.0, 0.02)
+    x = g.optimize()
+    assert x[1, 2] == pytest.approx(0.08, abs=1e-6)
+    # a chain whose odometry turns 0.01 rad a step too much, with a true heading prior on
+    # every node: the heading error stays bounded instead of growing to 0.39 rad
+    g, truth = _drifted_graph(loop=False)
+    for k, p in enumerate(truth[1:], start=1):
+        g.add_heading(k, p[2], 0.02)
+    x = g.optimize()
+    err = np.abs((x[:, 2] - truth[:, 2] + np.pi) % (2 * np.pi) - np.pi)
+    assert err.max() < 0.05
+    fun, jac = g.problem()  # the heading rows' Jacobian, against finite differences
+    v = np.array(g.poses)[1:].ravel()
+    eps = 1e-6
+    num = np.column_stack(
+        [(fun(v + eps * np.eye(v.size)[k]) - fun(v - eps * np.eye(v.size)[k])) / (2 * eps)
+         for k in range(v.size)]
+    )  # fmt: skip
+    assert np.allclose(jac(v).toarray(), num, atol=1e-5)

@@ -78,6 +78,9 @@ class SlamConfig:
     loop_gate_rad: float = 0.02  # [rad] and turn it this much plus ...
     loop_gate_rad_per_m: float = 0.0005  # [rad/m] ... this per metre of path (0: no gate)
     optimize_every_loops: int = 30  # [-] optimize after this many new loop edges
+    # ... or after this many new nodes with a heading prior (``add_scan(..., heading=)``, a
+    # compass): the priors pull the graph's heading drift back between loop closures
+    optimize_every_headings: int = 30  # [-]
     loss: str = "soft_l1"  # robust loss of the pose graph
     loss_scale: float = 3.0  # [-] f_scale in whitened units
     mapper: MapperConfig = field(default_factory=MapperConfig)
@@ -165,6 +168,7 @@ class SubmapSlam:
         self.path_m: list[float] = []  # front-end path length at each scan [m]
         self.n_loops = 0
         self.n_loops_since_opt = 0
+        self.n_headings_since_opt = 0
         self.n_loops_gated = 0  # loop matches rejected by the drift gate
         self.n_failures = 0
         self.n_recoveries = 0
@@ -227,6 +231,7 @@ class SubmapSlam:
         points_xy: np.ndarray,
         kinds: np.ndarray,
         odom_delta: np.ndarray | None = None,
+        heading: tuple[float, float] | None = None,
     ) -> np.ndarray:
         """Process one scan.
 
@@ -238,6 +243,9 @@ class SubmapSlam:
             (n,) beam kinds (mapper.WALL / FLOOR_CEILING / NO_RETURN / INVALID).
         odom_delta
             (3,) odometry motion since the previous scan, in the previous body frame, or None.
+        heading
+            (absolute yaw in the output frame [rad], its std [rad]) at the scan, e.g. from a
+            compass, or None: when the scan becomes a trajectory node, a heading prior on it.
 
         Returns
         -------
@@ -310,13 +318,22 @@ class SubmapSlam:
                 or abs(rel[2]) >= cfg.node_min_angle_rad
             )
         if is_node:
-            self._add_node(k, pose, active)
+            self._add_node(k, pose, active, heading)
         self.scan_node.append(len(self.node_scan) - 1)
         return self.to_global(pose)
 
-    def _add_node(self, k: int, pose: np.ndarray, active: list[_Submap]) -> None:
+    def _add_node(
+        self,
+        k: int,
+        pose: np.ndarray,
+        active: list[_Submap],
+        heading: tuple[float, float] | None = None,
+    ) -> None:
         cfg = self.config
         nid = self.graph.add_node(self.to_global(pose))
+        if heading is not None:
+            self.graph.add_heading(nid, heading[0], heading[1])
+            self.n_headings_since_opt += 1
         if self.node_ids:
             prev_local = self.local[self.node_scan[-1]]
             self.graph.add_edge(
@@ -330,7 +347,9 @@ class SubmapSlam:
         self.node_ids.append(nid)
         if len(self.node_ids) % cfg.loop_every_nodes == 0:
             self._search_loops(k, nid, pose, active)
-        if self.n_loops_since_opt >= cfg.optimize_every_loops:
+        if self.n_loops_since_opt >= cfg.optimize_every_loops or (
+            0 < cfg.optimize_every_headings <= self.n_headings_since_opt
+        ):
             self.optimize()
 
     def _search_loops(self, k: int, nid: int, pose: np.ndarray, active: list[_Submap]) -> None:
@@ -390,6 +409,7 @@ class SubmapSlam:
         """Optimize the pose graph and update the local-to-output correction."""
         self.graph.optimize(max_nfev=max_nfev)
         self.n_loops_since_opt = 0
+        self.n_headings_since_opt = 0
         self.n_optimizations += 1
         if self.node_ids:
             last = self.node_ids[-1]

@@ -2,7 +2,8 @@
 
 Nodes are planar poses ``(x, y, theta)`` in W; an edge ``i -> j`` measures the pose of ``j``
 in the frame of ``i``, ``z = (R_i^T (t_j - t_i), theta_j - theta_i)``, with an information
-matrix. The first node (or any node marked fixed) anchors the gauge.
+matrix. The first node (or any node marked fixed) anchors the gauge. A heading prior on a
+node measures its absolute ``theta`` (a compass), ``e = wrap(theta_k - psi) / sigma``.
 """
 
 from __future__ import annotations
@@ -66,6 +67,7 @@ class PoseGraph:
         self.poses: list[np.ndarray] = []
         self.edges: list[Edge] = []
         self.fixed: set[int] = set()
+        self.headings: list[tuple[int, float, float]] = []  # (node, psi [rad], sigma [rad])
         self.loss = loss
         self.f_scale = f_scale
 
@@ -96,6 +98,10 @@ class PoseGraph:
         u = np.linalg.cholesky(info + 1e-12 * np.eye(3)).T
         self.edges.append(Edge(i, j, np.asarray(z, dtype=float).reshape(3), u))
 
+    def add_heading(self, k: int, psi: float, sigma: float) -> None:
+        """Constrain node ``k``'s absolute heading to ``psi`` [rad] with std ``sigma`` [rad]."""
+        self.headings.append((int(k), float(psi), float(sigma)))
+
     def _arrays(self) -> tuple[np.ndarray, ...]:
         ii = np.array([e.i for e in self.edges], dtype=np.intp)
         jj = np.array([e.j for e in self.edges], dtype=np.intp)
@@ -106,7 +112,8 @@ class PoseGraph:
     def problem(self):
         """``(fun, jac)`` of the whitened residuals over the free nodes' stacked poses.
 
-        ``fun(v) -> (3 m,)`` and ``jac(v) -> (3 m, 3 n_free)`` CSR, with ``v`` the (3 n_free,)
+        ``fun(v) -> (3 m + h,)`` and ``jac(v) -> (3 m + h, 3 n_free)`` CSR (``h`` heading
+        priors after the ``m`` edges), with ``v`` the (3 n_free,)
         poses of the non-fixed nodes in index order (fixed nodes stay at their poses).
         """
         n = len(self.poses)
@@ -116,6 +123,10 @@ class PoseGraph:
         var_of[free] = np.arange(free.sum())
         ii, jj, zz, uu = self._arrays()
         m = len(self.edges)
+        hk = np.array([h[0] for h in self.headings], dtype=np.intp)
+        hpsi = np.array([h[1] for h in self.headings], dtype=float)
+        hw = 1.0 / np.array([h[2] for h in self.headings], dtype=float)
+        hfree = var_of[hk] >= 0 if len(hk) else np.zeros(0, bool)
 
         def full(v: np.ndarray) -> np.ndarray:
             x = x0.copy()
@@ -127,7 +138,8 @@ class PoseGraph:
             h = relative_pose(x[ii], x[jj])
             e = h - zz
             e[:, 2] = wrap_angle(e[:, 2])
-            return np.einsum("kab,kb->ka", uu, e).ravel()
+            heading = hw * wrap_angle(x[hk, 2] - hpsi) if len(hk) else np.zeros(0)
+            return np.concatenate([np.einsum("kab,kb->ka", uu, e).ravel(), heading])
 
         rows_base = np.arange(m)[:, None] * 3 + np.arange(3)[None, :]  # (m, 3)
 
@@ -156,9 +168,13 @@ class PoseGraph:
                 rows.append(r.ravel())
                 cols.append(cc.ravel())
                 vals.append(blk[ok].ravel())
+            # heading priors: d e / d theta_k = 1 / sigma, one row each after the edges'
+            rows.append(3 * m + np.nonzero(hfree)[0])
+            cols.append(var_of[hk[hfree]] * 3 + 2)
+            vals.append(hw[hfree])
             return coo_matrix(
                 (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                shape=(3 * m, 3 * int(free.sum())),
+                shape=(3 * m + len(hk), 3 * int(free.sum())),
             ).tocsr()
 
         return fun, jac
@@ -179,7 +195,7 @@ class PoseGraph:
         logarithmic ('cauchy') growth. The Jacobian is analytic and sparse (CSR, lsmr solver).
         """
         n = len(self.poses)
-        if not self.edges or n < 2:
+        if not (self.edges or self.headings) or n < 2:
             return np.array(self.poses).reshape(-1, 3)
         free = np.array([k not in self.fixed for k in range(n)])
         if not free.any():
