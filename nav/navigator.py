@@ -190,13 +190,13 @@ class SlamLocalizer:
         # explore had not reached 300 simulated s after 45 min of CPU)
         self.map_insert_period_s = 0.1  # [s]
         self._inserted_stamp = -math.inf
-        # the compass's own heading is a prior on each pose-graph node: without it the
-        # front end's heading drifted 1-2 deg in a minute of the warehouse (docs/slam.md).
-        # Its std per node (~3 nodes/s) is not the filter's white-noise equivalent at 50 Hz
-        # (0.1 rad): 0.03 rad, so that anomalies (0.25-0.4 rad) are 8-13 sigma outliers of
-        # the graph's robust loss while the priors hold the heading to ~0.5 deg
+        # the compass's own heading as a prior on each pose-graph node, with this std per
+        # node (None: off, the default). Measured over 20 warehouse explores (docs/slam.md):
+        # at 0.03 rad the median ATE fell from 28 to 17 cm and the heading error from 1.1 to
+        # 0.5 deg, but 5 runs instead of 1 ended "estimator unhealthy" and 4 instead of 1
+        # collided, so it is not on by default until that is understood
         self.heading_max_age_s = 0.1  # [s] an older heading is not used for a scan
-        self.heading_std = 0.03  # [rad]
+        self.heading_std: float | None = None  # [rad]
         self._heading: tuple[float, float] | None = None  # (stamp, yaw)
 
     def localize(
@@ -215,7 +215,11 @@ class SlamLocalizer:
             return None
         self._prev_prior = prior.copy()
         heading = None
-        if self._heading is not None and abs(stamp - self._heading[0]) <= self.heading_max_age_s:
+        if (
+            self.heading_std is not None
+            and self._heading is not None
+            and abs(stamp - self._heading[0]) <= self.heading_max_age_s
+        ):
             heading = (self._heading[1], self.heading_std)
         pose = self.slam.add_scan(stamp, points_xy, kinds, odom, heading)
         self._stamp = stamp
