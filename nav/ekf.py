@@ -26,6 +26,7 @@ from filterpy.kalman import update as kf_update
 from scipy.stats import chi2
 
 from nav import ekf_models as em
+from nav.angles import wrap_angle, yaw_from_quaternion
 from nav.msgs import CompassReading, ImuSample, PoseMeasurement, RangeReading, StateEstimate
 
 SENSORS = ("compass", "altimeter", "pose")  # aiding sensors with health flags
@@ -317,7 +318,7 @@ class ErrorStateEkf:
         # heading: tilt-compensate the mean field with the level just found
         q_level = em.quat_from_euler(roll, pitch, 0.0)
         u = em.quat_to_matrix(q_level) @ mag
-        yaw = em.wrap_angle(math.atan2(u[0], u[1]) - cfg.declination)
+        yaw = wrap_angle(math.atan2(u[0], u[1]) - cfg.declination)
         q = em.quat_from_euler(roll, pitch, yaw)
         fn = float(np.linalg.norm(f))
         ba = (fn - cfg.gravity) * f / fn
@@ -436,19 +437,22 @@ class ErrorStateEkf:
         """The reading's own tilt-compensated heading: (yaw in W [rad], std [rad]), with the
         filter's current roll and pitch (``psi_m = psi_hat + y`` of
         :func:`nav.ekf_models.compass_model`); None in a field too weak to use."""
-        cfg = self.config
-        x = self._x
-        y, _, R, horizontal = em.compass_model(
-            x,
-            np.asarray(reading.field, dtype=float),
-            cfg.declination,
-            cfg.compass_field_std,
-            cfg.compass_heading_std,
-        )
-        if horizontal < cfg.compass_min_horizontal_field:
+        y, _, R, horizontal = self._compass_model(self._x, reading)
+        if horizontal < self.config.compass_min_horizontal_field:
             return None
-        yaw = em.euler_from_matrix(em.quat_to_matrix(x[6:10]))[2]
-        return float(em.wrap_angle(yaw + y[0])), math.sqrt(float(R[0, 0]))
+        yaw = float(yaw_from_quaternion(self._x[6:10]))
+        return float(wrap_angle(yaw + y[0])), math.sqrt(float(R[0, 0]))
+
+    def _compass_model(
+        self, x: np.ndarray, reading: CompassReading
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """:func:`nav.ekf_models.compass_model` of ``reading`` at the (16,) state ``x`` with
+        the configured field, declination and noise."""
+        cfg = self.config
+        field_b = np.asarray(reading.field, dtype=float)
+        return em.compass_model(
+            x, field_b, cfg.declination, cfg.compass_field_std, cfg.compass_heading_std
+        )
 
     def add_range(self, reading: RangeReading) -> bool:
         """Fuse an IR altimeter reading at its stamp (only when valid and not too tilted)."""
@@ -557,13 +561,7 @@ class ErrorStateEkf:
             y, H, R = em.altimeter_model(x, msg.range_m, cfg.floor_z, cfg.altimeter_std)
         else:
             assert isinstance(msg, CompassReading)
-            y, H, R, horizontal = em.compass_model(
-                x,
-                np.asarray(msg.field, dtype=float),
-                cfg.declination,
-                cfg.compass_field_std,
-                cfg.compass_heading_std,
-            )
+            y, H, R, horizontal = self._compass_model(x, msg)
             if horizontal < cfg.compass_min_horizontal_field:
                 if record:
                     c.skipped += 1

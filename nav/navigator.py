@@ -66,6 +66,11 @@ class Localizer(Protocol):
         seeded by ``prior`` (3,) (the EKF pose at ``stamp`` [s]); None when it fails."""
         ...
 
+    @property
+    def uses_heading(self) -> bool:
+        """True when ``add_heading`` is used (the navigator computes headings only then)."""
+        ...
+
     def add_heading(self, stamp: float, yaw: float) -> None:
         """An absolute heading (the compass's own, in W [rad]) at ``stamp`` [s]."""
         ...
@@ -114,8 +119,10 @@ class MapLocalizer:
         result = self.matcher.match(points_xy[kinds == WALL], prior)
         return result if result.inlier_fraction >= self.min_inlier_fraction else None
 
+    uses_heading = False  # the floorplan fixes the heading (the EKF fuses the compass)
+
     def add_heading(self, stamp: float, yaw: float) -> None:
-        """Unused: the floorplan fixes the heading (the EKF fuses the compass itself)."""
+        """Unused (``uses_heading`` is False)."""
 
     def map(self) -> OccupancyGrid:
         """The floorplan."""
@@ -215,11 +222,7 @@ class SlamLocalizer:
             return None
         self._prev_prior = prior.copy()
         heading = None
-        if (
-            self.heading_std is not None
-            and self._heading is not None
-            and abs(stamp - self._heading[0]) <= self.heading_max_age_s
-        ):
+        if self._heading is not None and abs(stamp - self._heading[0]) <= self.heading_max_age_s:
             heading = (self._heading[1], self.heading_std)
         pose = self.slam.add_scan(stamp, points_xy, kinds, odom, heading)
         self._stamp = stamp
@@ -236,9 +239,16 @@ class SlamLocalizer:
         cov = match.covariance + np.diag(np.square(self.map_error_std))
         return dataclasses.replace(match, pose=pose, covariance=cov)
 
+    @property
+    def uses_heading(self) -> bool:
+        """True when heading priors are on (``heading_std`` set)."""
+        return self.heading_std is not None
+
     def add_heading(self, stamp: float, yaw: float) -> None:
-        """Keep the latest compass heading: the next scan's node gets it as a prior."""
-        self._heading = (float(stamp), float(yaw))
+        """Keep the latest compass heading (when ``uses_heading``): the next scan's node gets
+        it as a prior."""
+        if self.uses_heading:
+            self._heading = (float(stamp), float(yaw))
 
     def map(self) -> OccupancyGrid:
         """The map built so far (refreshed every ``map_period_s``)."""
@@ -331,7 +341,8 @@ class Navigator:
         if not self.ekf.initialized:
             self._align_compass.append(reading)
             return
-        if self.ekf.add_compass(reading):  # a reading the filter accepts is a heading prior
+        accepted = self.ekf.add_compass(reading)
+        if accepted and self.localizer.uses_heading:  # an accepted reading: a heading prior
             heading = self.ekf.compass_heading(reading)
             if heading is not None:
                 self.localizer.add_heading(reading.stamp, heading[0])

@@ -41,6 +41,13 @@ def _drifted_graph(loop: bool, bad_loop: bool = False) -> tuple[PoseGraph, np.nd
     return g, truth
 
 
+def _numeric_jacobian(fun, v: np.ndarray, eps: float = 1e-6) -> np.ndarray:  # noqa: ANN001
+    """Central differences of ``fun`` at (n,) ``v``: (m, n)."""
+    step = eps * np.eye(v.size)
+    return np.column_stack([(fun(v + step[k]) - fun(v - step[k])) / (2 * eps)
+                            for k in range(v.size)])  # fmt: skip
+
+
 def test_loop_closure_removes_injected_drift() -> None:
     g, truth = _drifted_graph(loop=False)
     before = np.linalg.norm(np.array(g.poses)[:, :2] - truth[:, :2], axis=1)
@@ -67,12 +74,7 @@ def test_analytic_jacobian_matches_finite_differences() -> None:
         g.add_edge(i, j, rng.normal(0, 1, 3), information=np.diag(rng.uniform(1, 9, 3)))
     fun, jac = g.problem()
     v = np.array(g.poses)[1:].ravel()
-    eps = 1e-6
-    num = np.column_stack(
-        [(fun(v + eps * np.eye(v.size)[k]) - fun(v - eps * np.eye(v.size)[k])) / (2 * eps)
-         for k in range(v.size)]
-    )  # fmt: skip
-    assert np.allclose(jac(v).toarray(), num, atol=1e-6)
+    assert np.allclose(jac(v).toarray(), _numeric_jacobian(fun, v), atol=1e-6)
     assert jac(v).shape == (18, 12)  # node 0 is the fixed anchor
 
 
@@ -96,9 +98,4 @@ def test_heading_priors_take_out_a_heading_drift() -> None:
     assert err.max() < 0.05
     fun, jac = g.problem()  # the heading rows' Jacobian, against finite differences
     v = np.array(g.poses)[1:].ravel()
-    eps = 1e-6
-    num = np.column_stack(
-        [(fun(v + eps * np.eye(v.size)[k]) - fun(v - eps * np.eye(v.size)[k])) / (2 * eps)
-         for k in range(v.size)]
-    )  # fmt: skip
-    assert np.allclose(jac(v).toarray(), num, atol=1e-5)
+    assert np.allclose(jac(v).toarray(), _numeric_jacobian(fun, v), atol=1e-5)

@@ -126,7 +126,7 @@ class PoseGraph:
         hk = np.array([h[0] for h in self.headings], dtype=np.intp)
         hpsi = np.array([h[1] for h in self.headings], dtype=float)
         hw = 1.0 / np.array([h[2] for h in self.headings], dtype=float)
-        hfree = var_of[hk] >= 0 if len(hk) else np.zeros(0, bool)
+        hfree = var_of[hk] >= 0
 
         def full(v: np.ndarray) -> np.ndarray:
             x = x0.copy()
@@ -138,7 +138,7 @@ class PoseGraph:
             h = relative_pose(x[ii], x[jj])
             e = h - zz
             e[:, 2] = wrap_angle(e[:, 2])
-            heading = hw * wrap_angle(x[hk, 2] - hpsi) if len(hk) else np.zeros(0)
+            heading = hw * wrap_angle(x[hk, 2] - hpsi)
             return np.concatenate([np.einsum("kab,kb->ka", uu, e).ravel(), heading])
 
         rows_base = np.arange(m)[:, None] * 3 + np.arange(3)[None, :]  # (m, 3)
