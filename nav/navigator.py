@@ -222,8 +222,9 @@ class SlamLocalizer:
             return None
         self._prev_prior = prior.copy()
         heading = None
-        if self._heading is not None and abs(stamp - self._heading[0]) <= self.heading_max_age_s:
-            heading = (self._heading[1], self.heading_std)
+        std, latest = self.heading_std, self._heading
+        if std is not None and latest and abs(stamp - latest[0]) <= self.heading_max_age_s:
+            heading = (latest[1], std)
         pose = self.slam.add_scan(stamp, points_xy, kinds, odom, heading)
         self._stamp = stamp
         if self.slam.n_optimizations != self._optimizations:
@@ -245,10 +246,8 @@ class SlamLocalizer:
         return self.heading_std is not None
 
     def add_heading(self, stamp: float, yaw: float) -> None:
-        """Keep the latest compass heading (when ``uses_heading``): the next scan's node gets
-        it as a prior."""
-        if self.uses_heading:
-            self._heading = (float(stamp), float(yaw))
+        """Keep the latest compass heading: the next scan's node gets it as a prior."""
+        self._heading = (float(stamp), float(yaw))
 
     def map(self) -> OccupancyGrid:
         """The map built so far (refreshed every ``map_period_s``)."""
