@@ -200,6 +200,20 @@ def test_slam_localizer_puts_compass_headings_on_its_nodes() -> None:
     assert off.slam.graph.headings == []
 
 
+def test_a_scan_with_no_wall_return_keeps_the_prior_pose() -> None:
+    from nav.navigator import SlamLocalizer
+
+    # out of the room into a hall wider than the laser's range: every beam a no-return. The
+    # poor match (no inliers) asks for the recovery search, which has no point to search with
+    loc = SlamLocalizer(np.array([0.0, 0.0, 0.0]))
+    loc.localize(*_box_scan(0.0), np.zeros(3), 0.0)
+    pts, _ = _box_scan(0.1)
+    prior = np.array([0.1, 0.0, 0.0])
+    match = loc.localize(pts, np.full(len(pts), NO_RETURN, np.int8), prior, 0.1)
+    assert match is None and loc.slam.n_failures == 1
+    assert np.allclose(loc.slam.local[-1], prior)
+
+
 @pytest.mark.parametrize("unknown_is_free", [False, True])
 def test_matching_target_treats_never_observed_space_as_no_match(unknown_is_free: bool) -> None:
     # a wall at y = 5.05 seen from (1.05, 3.05) between x = 2.05 and 4.05 only

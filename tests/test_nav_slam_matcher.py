@@ -100,6 +100,15 @@ def test_measurement_and_bad_input(room) -> None:
         ScanMatcher().match(pts, TRUE)
 
 
+@pytest.mark.parametrize("window", [0.0, 0.5])
+def test_a_scan_without_returns_is_not_a_match(room, window) -> None:
+    # every return beyond the match range (an open hall): no pose, not a crash
+    dmap, _ = room
+    m = ScanMatcher(dmap).match(np.zeros((0, 2)), TRUE, linear_window_m=window)
+    assert not m.converged and m.score == 0.0
+    assert np.allclose(m.pose, TRUE)
+
+
 def test_benchmark_function_measures_a_rate() -> None:
     assert measure_scan_match_scans_per_s(n_scans=5, seed=1) > 0.0
 

@@ -591,7 +591,7 @@ class ScanMatcher:
         pts = pts[np.isfinite(pts).all(axis=1)]
         pose = np.asarray(prior_pose, dtype=float).reshape(3).copy()
         search_score = float("nan")
-        if linear_window_m > 0.0 or angular_window_rad > 0.0:
+        if (linear_window_m > 0.0 or angular_window_rad > 0.0) and pts.shape[0]:
             sub = pts
             if pts.shape[0] > cfg.search_max_points:
                 sub = pts[np.linspace(0, pts.shape[0] - 1, cfg.search_max_points).astype(int)]
@@ -635,7 +635,8 @@ class ScanMatcher:
         cov = self._covariance(hess, sigma2, degenerate)
         well = n_in >= max(cfg.min_inliers, 3) and np.linalg.cond(hess) < 1e8
         d, _, _, inside = _interp_distance(dmap, transform_points(pose, pts))
-        score = float(np.where(inside, np.exp(-0.5 * (d / cfg.search_sigma_m) ** 2), 0.0).mean())
+        w = np.where(inside, np.exp(-0.5 * (d / cfg.search_sigma_m) ** 2), 0.0)
+        score = float(w.mean()) if w.size else 0.0  # no returns (all beyond range): no score
         n_close = int(np.count_nonzero(inside & (d < cfg.inlier_distance_m)))
         return ScanMatch(
             pose=pose,
@@ -644,7 +645,7 @@ class ScanMatcher:
             rms_m=float(np.sqrt(ssq / max(n_in, 1))),
             iterations=iters,
             converged=bool(well),
-            score=score if pts.shape[0] else 0.0,
+            score=score,
             search_score=search_score,
         )
 
