@@ -11,7 +11,13 @@ One decision:
 3. for each frontier a goal: the reachable configuration-space cell nearest to the frontier's
    centroid (among the frontier's own cells first, else within ``goal_search_m``); frontiers
    with no reachable goal are skipped (unreachable *now*; a frontier can become reachable as
-   the map grows), goals the mission failed to reach are blacklisted for good;
+   the map grows), goals the mission failed to reach are blacklisted for good (a frontier
+   whose nearest cell is blacklisted, with all its viewpoints). When the nearest cell does
+   not see ``min_gain_m2`` of unknown area, the utility strategy weighs ``n_viewpoints``
+   other reachable cells around the centroid (the nearest one in each of as many sectors,
+   within ``viewpoint_radius_m``) and takes the best gain against cost among those that do:
+   the nearest cell to an unknown pocket behind a gap narrower than the configuration space
+   lets through often looks past it, and the pocket stayed unseen;
 4. choose: ``strategy="nearest"`` takes the lowest path cost (Yamauchi's rule, as ROS
    explore_lite's baseline); ``strategy="utility"`` maximises
    ``gain * exp(-cost_weight * cost)`` (González-Baños & Latombe's gain/cost trade-off),
@@ -136,6 +142,14 @@ def visible_unknown_area(
     return (unknown * (r * dr * dtheta)[None, None, :]).sum(axis=(1, 2))
 
 
+def _window_cells(mask: np.ndarray, cx: int, cy: int, r: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, columns) of the set cells of ``mask`` (H, W) in the square of half-width ``r``
+    cells around column ``cx``, row ``cy``."""
+    x0, y0 = max(cx - r, 0), max(cy - r, 0)
+    yy, xx = np.nonzero(mask[y0 : cy + r + 1, x0 : cx + r + 1])
+    return yy + y0, xx + x0
+
+
 @dataclass
 class FrontierExplorer:
     """Chooses exploration goals from the map.
@@ -179,6 +193,12 @@ class FrontierExplorer:
         Both strategies: a frontier whose goal sees less unknown area than this is not worth
         a trip (the unknown specks a noisy map leaves along walls and behind furniture); when
         only such frontiers remain, exploration is complete [m^2].
+    n_viewpoints
+        Utility only: reachable cells around a frontier's centroid, one per angular sector,
+        weighed as its goal when the nearest cell sees too little (0: the nearest cell
+        only) [-].
+    viewpoint_radius_m
+        Utility only: the viewpoints lie within this distance of the centroid [m].
     """
 
     robot_radius_m: float = 0.25  # [m]
@@ -196,6 +216,8 @@ class FrontierExplorer:
     keep_bonus: float = 1.3  # [-] utility: factor on the current goal's utility
     stale_gain_fraction: float = 0.3  # [-] utility: remaining gain below this: stale goal
     min_gain_m2: float = 0.5  # [m^2] frontiers seeing less unknown area are explored
+    n_viewpoints: int = 8  # [-]
+    viewpoint_radius_m: float = 1.5  # [m]
     blacklisted: list[np.ndarray] = field(default_factory=list)  # (2,) goals in W [m]
 
     def __post_init__(self) -> None:
@@ -264,38 +286,31 @@ class FrontierExplorer:
         cost = self._cost_to_go(cs, position_xy)
         reach = np.isfinite(cost)
         labels = labels[y0 : y0 + sub.height, x0 : x0 + sub.width]
-        search = self.goal_search_m / res
-        goals: list[np.ndarray | None] = []
-        costs: list[float] = []
+        views = self.n_viewpoints if self.strategy == "utility" else 0
+        options: list[list[tuple[np.ndarray, float]]] = []  # per frontier: (goal, cost [m])
         for k, fr in zip(keep, base, strict=True):
-            # reachable cells of the frontier itself, else reachable cells near its centroid
             c = sub.world_to_grid(fr.centroid_xy)
-            yy, xx = np.nonzero((labels == k) & reach)
-            if yy.size == 0:
-                r = int(math.ceil(search))
-                cx, cy = int(c[0]), int(c[1])
-                wx0, wy0 = max(cx - r, 0), max(cy - r, 0)
-                win = reach[wy0 : cy + r + 1, wx0 : cx + r + 1]
-                yy, xx = np.nonzero(win)
-                yy, xx = yy + wy0, xx + wx0
-            d2 = (xx + 0.5 - c[0]) ** 2 + (yy + 0.5 - c[1]) ** 2
-            if yy.size == 0 or d2.min() > search**2 + (fr.size_cells / 2.0) ** 2:
-                goals.append(None)
-                costs.append(math.inf)
-                continue
-            j = int(np.argmin(d2))
-            g = sub.cell_to_world(np.array([xx[j], yy[j]]))
-            if self._is_blacklisted(g):
-                goals.append(None)
-                costs.append(math.inf)
-                continue
-            goals.append(g)
-            costs.append(float(cost[yy[j], xx[j]]) * res)
-        ok = [i for i, g in enumerate(goals) if g is not None]
+            cells = self._goal_cells(labels == k, reach, c, fr.size_cells, views, res)
+            goals_k = [sub.cell_to_world(np.array(cell)) for cell in cells]
+            if goals_k and self._is_blacklisted(goals_k[0]):
+                goals_k = []  # the frontier's own goal failed: none of its viewpoints either
+            options.append([(g, float(cost[y, x]) * res)
+                            for g, (x, y) in zip(goals_k, cells, strict=False)
+                            if not self._is_blacklisted(g)])  # fmt: skip
+        goals: list[np.ndarray | None] = [o[0][0] if o else None for o in options]
+        costs = [o[0][1] if o else math.inf for o in options]
         gains = np.zeros(len(base))
+        ok = [i for i, o in enumerate(options) if o]
         if ok:
-            pts = np.array([goals[i] for i in ok])
+            pts = np.array([options[i][0][0] for i in ok])
             gains[ok] = visible_unknown_area(grid, pts, self.sensor_range_m, self.n_gain_rays)
+        for i in ok:
+            if gains[i] < self.min_gain_m2 and len(options[i]) > 1:
+                # the nearest cell does not see enough (the pocket behind a narrow gap): the
+                # viewpoint of the best gain against cost among those that do
+                g, c, gain = self._best_viewpoint(grid, options[i][1:])
+                if gain >= self.min_gain_m2:
+                    goals[i], costs[i], gains[i] = g, c, gain
         out = []
         for i, fr in enumerate(base):
             gi = goals[i]
@@ -312,6 +327,62 @@ class FrontierExplorer:
                         util *= self.keep_bonus
             out.append(Frontier(fr.size_cells, fr.centroid_xy, gi, costs[i], gains[i], util))
         return out
+
+    def _best_viewpoint(
+        self, grid: OccupancyGrid, options: list[tuple[np.ndarray, float]]
+    ) -> tuple[np.ndarray, float, float]:
+        """The (goal (2,) [m], path cost [m], gain [m^2]) of the ``options`` (goal, cost) that
+        sees at least ``min_gain_m2`` with the best ``gain * exp(-cost_weight * cost)`` (the
+        first one when none does)."""
+        pts = np.array([g for g, _ in options])
+        cost = np.array([c for _, c in options])
+        gain = visible_unknown_area(grid, pts, self.sensor_range_m, self.n_gain_rays)
+        worth = np.where(
+            gain >= self.min_gain_m2, gain * np.exp(-self.cost_weight_per_m * cost), -1.0
+        )
+        j = int(np.argmax(worth))
+        return options[j][0], float(cost[j]), float(gain[j])
+
+    def _goal_cells(
+        self,
+        frontier: np.ndarray,
+        reach: np.ndarray,
+        centroid: np.ndarray,
+        size_cells: int,
+        n_views: int,
+        res: float,
+    ) -> list[tuple[int, int]]:
+        """Candidate goal cells (column, row) of one frontier: the reachable cell nearest to
+        the ``centroid`` (2,) [grid coords] among the ``frontier`` (H, W) bool cells, else
+        within ``goal_search_m`` (none when farther than that plus half the frontier's
+        ``size_cells``); then, for ``n_views`` > 0, the reachable cell nearest to the centroid
+        in each of ``n_views`` angular sectors around it, within ``viewpoint_radius_m``.
+        ``reach`` (H, W) bool marks the reachable configuration-space cells; ``res`` is the
+        cell size [m]."""
+        search = self.goal_search_m / res
+        cx, cy = int(centroid[0]), int(centroid[1])
+        yy, xx = np.nonzero(frontier & reach)
+        if yy.size == 0:
+            yy, xx = _window_cells(reach, cx, cy, int(math.ceil(search)))
+        d2 = (xx + 0.5 - centroid[0]) ** 2 + (yy + 0.5 - centroid[1]) ** 2
+        if yy.size == 0 or d2.min() > search**2 + (size_cells / 2.0) ** 2:
+            return []
+        j = int(np.argmin(d2))
+        cells = [(int(xx[j]), int(yy[j]))]
+        if n_views <= 0:
+            return cells
+        r = self.viewpoint_radius_m / res
+        vy, vx = _window_cells(reach, cx, cy, int(math.ceil(r)))
+        dx, dy = vx + 0.5 - centroid[0], vy + 0.5 - centroid[1]
+        near = dx * dx + dy * dy <= r * r
+        vx, vy, dx, dy = vx[near], vy[near], dx[near], dy[near]
+        if vx.size == 0:
+            return cells
+        sector = np.floor((np.arctan2(dy, dx) + math.pi) / (2.0 * math.pi) * n_views)
+        order = np.lexsort((dx * dx + dy * dy, sector))  # by sector, then distance
+        first = order[np.r_[True, np.diff(sector[order]) != 0]]
+        cells += [(int(vx[m]), int(vy[m])) for m in first if (vx[m], vy[m]) != cells[0]]
+        return cells
 
     def _turn_cost(
         self, position_xy: np.ndarray, goal_xy: np.ndarray, heading_xy: np.ndarray | None

@@ -43,16 +43,20 @@ def test_long_frontiers_are_split_into_tiles() -> None:
     np.testing.assert_allclose(ys, [1.0, 3.0, 5.0], atol=1e-9)
 
 
+def walled_room(size_m: tuple[float, float], lo: tuple[float, float], hi: tuple[float, float]):
+    """(H, W) probabilities of a ``size_m`` (width, height) [m] unknown grid holding a known
+    free room from ``lo`` to ``hi`` (x, y) [m], walled 0.2 m thick outside it."""
+    prob = np.full((cells(size_m[1]), cells(size_m[0])), U, dtype=np.float32)
+    (x0, y0), (x1, y1) = lo, hi
+    prob[cells(y0 - 0.2) : cells(y1 + 0.2), cells(x0 - 0.2) : cells(x1 + 0.2)] = 1.0
+    prob[cells(y0) : cells(y1), cells(x0) : cells(x1)] = 0.0
+    return prob
+
+
 def closet_and_hall() -> OccupancyGrid:
     """A known room x in [2, 12], y in [2, 8] m; a small closet behind a 1 m gap in its bottom
     wall near x = 3.5 m; a 1 m gap in its right wall at y = 5 m opening onto unknown space."""
-    prob = np.full((cells(10), cells(30)), U, dtype=np.float32)
-    prob[cells(2) : cells(8), cells(2) : cells(12)] = 0.0
-    # room walls (0.2 m thick, outside the free rectangle)
-    prob[cells(1.8) : cells(2), cells(1.8) : cells(12.2)] = 1.0
-    prob[cells(8) : cells(8.2), cells(1.8) : cells(12.2)] = 1.0
-    prob[cells(1.8) : cells(8.2), cells(1.8) : cells(2)] = 1.0
-    prob[cells(1.8) : cells(8.2), cells(12) : cells(12.2)] = 1.0
+    prob = walled_room((30, 10), (2, 2), (12, 8))
     prob[cells(1.8) : cells(2), cells(3) : cells(4)] = 0.0  # closet door
     prob[cells(4.5) : cells(5.5), cells(12) : cells(12.2)] = 0.0  # hall door
     # closet walls (interior y in [1.2, 1.8], x in [3, 4] stays unknown)
@@ -280,3 +284,23 @@ def test_goal_is_stale_when_its_gain_was_seen_on_the_way() -> None:
     gone = seen.copy()
     gone.prob[np.isnan(gone.prob)] = 0.0
     assert near.goal_is_stale(gone, goal) and util.goal_is_stale(gone, goal)
+
+
+def test_a_pocket_seen_too_little_from_the_nearest_cell_gets_a_viewpoint() -> None:
+    # a room with a 0.6 m gap in its bottom wall (narrower than the configuration space lets
+    # through) over an unknown 0.6 m slot: the reachable cell nearest to the gap's frontier
+    # sees 0.51 m^2 of it, below min_gain_m2; another viewpoint around it sees more
+    prob = walled_room((12, 10), (2, 3), (10, 8))
+    prob[cells(2.8) : cells(3), cells(5.4) : cells(6.0)] = 0.0  # the gap
+    prob[cells(2.0) : cells(2.2), cells(1.8) : cells(6.2)] = 1.0  # the slot's floor
+    prob[cells(2.0) : cells(2.8), cells(6.0) : cells(6.2)] = 1.0  # and its end
+    grid = OccupancyGrid(prob, RES)
+    here = np.array([8.0, 6.0])
+    alone = FrontierExplorer(n_viewpoints=0, min_gain_m2=0.55)
+    assert alone.next_goal(grid, here) is None  # explored, as far as the nearest cell sees
+    goal = FrontierExplorer(min_gain_m2=0.55).next_goal(grid, here)
+    assert goal is not None and goal.gain_m2 >= 0.55
+    assert np.hypot(*(goal.centroid_xy - np.array([5.7, 2.85]))) < 0.1
+    # the baseline keeps the nearest cell (Yamauchi's rule, no viewpoints)
+    nearest = FrontierExplorer(strategy="nearest", min_gain_m2=0.55)
+    assert nearest.next_goal(grid, here) is None
