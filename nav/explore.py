@@ -308,9 +308,9 @@ class FrontierExplorer:
             if gains[i] < self.min_gain_m2 and len(options[i]) > 1:
                 # the nearest cell does not see enough (the pocket behind a narrow gap): the
                 # viewpoint of the best gain against cost among those that do
-                g, c, gain = self._best_viewpoint(grid, options[i][1:])
+                view, view_cost, gain = self._best_viewpoint(grid, options[i][1:])
                 if gain >= self.min_gain_m2:
-                    goals[i], costs[i], gains[i] = g, c, gain
+                    goals[i], costs[i], gains[i] = view, view_cost, gain
         out = []
         for i, fr in enumerate(base):
             gi = goals[i]

@@ -635,8 +635,8 @@ class ScanMatcher:
         cov = self._covariance(hess, sigma2, degenerate)
         well = n_in >= max(cfg.min_inliers, 3) and np.linalg.cond(hess) < 1e8
         d, _, _, inside = _interp_distance(dmap, transform_points(pose, pts))
-        w = np.where(inside, np.exp(-0.5 * (d / cfg.search_sigma_m) ** 2), 0.0)
-        score = float(w.mean()) if w.size else 0.0  # no returns (all beyond range): no score
+        point_scores = np.where(inside, np.exp(-0.5 * (d / cfg.search_sigma_m) ** 2), 0.0)
+        score = float(point_scores.mean()) if point_scores.size else 0.0  # no returns: 0
         n_close = int(np.count_nonzero(inside & (d < cfg.inlier_distance_m)))
         return ScanMatch(
             pose=pose,
