@@ -84,6 +84,18 @@ def test_covariance_is_large_along_a_featureless_corridor() -> None:
     assert cov[0, 0] > 100 * cov[1, 1]  # along the corridor >> across it
     # wall cell centres at y = 0.525 and 2.525 m: the points at -0.99 and +1.01 m fit at 1.515
     assert abs(m.pose[1] - 1.515) < 1e-3 and abs(m.pose[2]) < 0.003
+    # counted only when asked (a loop closure's match): one direction the scan does not see,
+    # and the pose and covariance stay the scan's
+    assert m.n_degenerate == 0
+    asked = ScanMatcher(dmap).match(pts, prior, report_degeneracy=True)
+    assert asked.n_degenerate == 1
+    assert np.allclose(asked.pose, m.pose) and np.allclose(asked.covariance, m.covariance)
+
+
+def test_a_room_scan_constrains_every_direction(room) -> None:
+    dmap, pts = room
+    m = ScanMatcher(dmap).match(pts, TRUE, linear_window_m=0.3, report_degeneracy=True)
+    assert m.converged and m.n_degenerate == 0
 
 
 def test_measurement_and_bad_input(room) -> None:

@@ -172,6 +172,9 @@ class ScanMatch:
     converged: bool  # enough inliers and a well-conditioned normal matrix
     score: float  # [-] mean exp(-d^2 / 2 search_sigma^2) over all points at the final pose
     search_score: float = float("nan")  # [-] correlative score in [0, 1] when a search ran
+    # [-] position directions the scan does not constrain (``ScanMatcher.match``: measured
+    # with a motion prior or when asked; 0 otherwise)
+    n_degenerate: int = 0
 
     def to_measurement(self, stamp: float) -> PoseMeasurement:
         """The nav.msgs.PoseMeasurement of this match, valid at the scan's ``stamp`` [s]."""
@@ -552,6 +555,7 @@ class ScanMatcher:
         linear_window_m: float = 0.0,  # [m] > 0 runs a correlative search first
         angular_window_rad: float = 0.0,  # [rad] half-width of the search's angle window
         prior_std: tuple[float, float] | None = None,  # [m, rad] std of the prior pose
+        report_degeneracy: bool = False,
     ) -> ScanMatch:
         """Match a scan against the map.
 
@@ -574,6 +578,9 @@ class ScanMatcher:
             (see :func:`gauss_newton_level`), and along a position direction the scan does
             not constrain (``min_information``) the pose is the prior's; None: from the scan
             alone. The covariance is the scan's alone (the caller has the prior's information).
+        report_degeneracy
+            Without a prior, also count the directions the scan does not constrain
+            (``ScanMatch.n_degenerate``; e.g. to refuse a loop closure along a corridor).
 
         Returns
         -------
@@ -629,7 +636,12 @@ class ScanMatcher:
             iters += it
         res = dmap.resolution
         sigma2 = max(ssq / max(n_in - 3, 1), res * res / 12.0)
-        degenerate = [] if prior_std is None else self._degenerate_directions(dmap, pts, pose, hess)
+        degenerate = []
+        if prior_std is not None or report_degeneracy:
+            degenerate = self._degenerate_directions(dmap, pts, pose, hess)
+        n_degenerate = len(degenerate)
+        if prior_std is None:
+            degenerate = []  # no prior to hold them to: the pose and covariance are the scan's
         for direction in degenerate:  # the scan does not see along it: keep the prior there
             pose[:2] -= direction * float(direction @ (pose[:2] - anchor[:2]))
         cov = self._covariance(hess, sigma2, degenerate)
@@ -647,6 +659,7 @@ class ScanMatcher:
             converged=bool(well),
             score=score,
             search_score=search_score,
+            n_degenerate=n_degenerate,
         )
 
     def _degenerate_directions(

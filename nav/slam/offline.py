@@ -382,7 +382,12 @@ class SubmapSlam:
             g_sm = self.graph.poses[sm.node]
             prior = compose(sm.anchor_local, relative_pose(g_sm, g))  # in the submap's frame
             m = self.matcher.match(
-                wall, prior, sm.dmap, cfg.loop_linear_window_m, cfg.loop_angular_window_rad
+                wall,
+                prior,
+                sm.dmap,
+                cfg.loop_linear_window_m,
+                cfg.loop_angular_window_rad,
+                report_degeneracy=True,
             )
             # gate against the graph's estimate: the front end drifts by at most a fraction of
             # the path flown since the submap was built; a match farther off is an alias
@@ -397,6 +402,7 @@ class SubmapSlam:
                 self.n_loops_gated += 1
             elif (
                 m.converged
+                and m.n_degenerate == 0  # along a corridor the match does not know where
                 and m.search_score >= cfg.loop_min_score
                 and m.inlier_fraction >= cfg.loop_min_inliers
             ):
