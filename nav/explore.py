@@ -291,12 +291,11 @@ class FrontierExplorer:
         for k, fr in zip(keep, base, strict=True):
             c = sub.world_to_grid(fr.centroid_xy)
             cells = self._goal_cells(labels == k, reach, c, fr.size_cells, views, res)
-            goals_k = [sub.cell_to_world(np.array(cell)) for cell in cells]
-            if goals_k and self._is_blacklisted(goals_k[0]):
-                goals_k = []  # the frontier's own goal failed: none of its viewpoints either
-            options.append([(g, float(cost[y, x]) * res)
-                            for g, (x, y) in zip(goals_k, cells, strict=False)
-                            if not self._is_blacklisted(g)])  # fmt: skip
+            opts = [(sub.cell_to_world(np.array([x, y])), float(cost[y, x]) * res)
+                    for x, y in cells]  # fmt: skip
+            if opts and self._is_blacklisted(opts[0][0]):
+                opts = []  # the frontier's own goal failed: none of its viewpoints either
+            options.append([o for o in opts if not self._is_blacklisted(o[0])])
         goals: list[np.ndarray | None] = [o[0][0] if o else None for o in options]
         costs = [o[0][1] if o else math.inf for o in options]
         gains = np.zeros(len(base))

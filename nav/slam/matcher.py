@@ -443,8 +443,10 @@ def correlative_search(
 
     Returns
     -------
-    The best pose (3,) and its score in [0, 1].
+    The best pose (3,) and its score in [0, 1] (the prior and 0 for a scan without points).
     """
+    if points.shape[0] == 0:
+        return np.asarray(prior, dtype=float).copy(), 0.0
     res = dmap.resolution
     h, w = dmap.distance.shape
     if angular_step_rad <= 0.0:
@@ -598,7 +600,7 @@ class ScanMatcher:
         pts = pts[np.isfinite(pts).all(axis=1)]
         pose = np.asarray(prior_pose, dtype=float).reshape(3).copy()
         search_score = float("nan")
-        if (linear_window_m > 0.0 or angular_window_rad > 0.0) and pts.shape[0]:
+        if linear_window_m > 0.0 or angular_window_rad > 0.0:
             sub = pts
             if pts.shape[0] > cfg.search_max_points:
                 sub = pts[np.linspace(0, pts.shape[0] - 1, cfg.search_max_points).astype(int)]
@@ -636,12 +638,11 @@ class ScanMatcher:
             iters += it
         res = dmap.resolution
         sigma2 = max(ssq / max(n_in - 3, 1), res * res / 12.0)
-        degenerate = []
+        found = []
         if prior_std is not None or report_degeneracy:
-            degenerate = self._degenerate_directions(dmap, pts, pose, hess)
-        n_degenerate = len(degenerate)
-        if prior_std is None:
-            degenerate = []  # no prior to hold them to: the pose and covariance are the scan's
+            found = self._degenerate_directions(dmap, pts, pose, hess)
+        # held to the prior: only with one (without, the pose and covariance are the scan's)
+        degenerate = found if prior_std is not None else []
         for direction in degenerate:  # the scan does not see along it: keep the prior there
             pose[:2] -= direction * float(direction @ (pose[:2] - anchor[:2]))
         cov = self._covariance(hess, sigma2, degenerate)
@@ -659,7 +660,7 @@ class ScanMatcher:
             converged=bool(well),
             score=score,
             search_score=search_score,
-            n_degenerate=n_degenerate,
+            n_degenerate=len(found),
         )
 
     def _degenerate_directions(
