@@ -473,7 +473,7 @@ class Mission:
     def _next(self, t: float, est: StateEstimate, grid: OccupancyGrid | None) -> None:
         """The current reference is done: move on to the next path or mode."""
         if self.mode == Mode.RETURN_HOME:
-            self._hover(t, self.config.hover_s)
+            self._hover(t, est, self.config.hover_s)
             return
         if t >= self.config.task_deadline_s:
             self._go_home(t, est)
@@ -483,15 +483,15 @@ class Mission:
             path = self.task.next_path(self._cruise_point(est.position), grid)
         except MissionError as exc:
             self.failure = str(exc)
-            self._hover(t, self.config.hover_s)
+            self._hover(t, est, self.config.hover_s)
             return
         if path is None:
             if self.hold_when_done:
-                self._hover(t, math.inf)
+                self._hover(t, est, math.inf)
             elif self.config.return_home:
                 self._go_home(t, est)
             else:
-                self._hover(t, self.config.hover_s)
+                self._hover(t, est, self.config.hover_s)
             return
         path = np.asarray(path, dtype=float)
         if path.shape[1] == 2:
@@ -553,10 +553,14 @@ class Mission:
         )
         self._carry_velocity = None
 
-    def _hover(self, t: float, duration_s: float) -> None:
-        """Hold the last reference point (or the current hold) for ``duration_s`` [s]."""
-        if self._reference is not None:
-            self._hold = self._reference.sample(self._reference.end_time_s)
+    def _hover(self, t: float, est: StateEstimate, duration_s: float) -> None:
+        """Hover for ``duration_s`` [s], then land: at the end of the current reference (the
+        point just reached), or where the estimate is now when the reference was dropped
+        mid-flight (a blocked path, a new ground-station goal) and no next path came."""
+        if self._reference is None:
+            self._hold_here(t, est, duration_s)
+            return
+        self._hold = self._reference.sample(self._reference.end_time_s)
         self._hover_duration = duration_s
         self._reference = None
         self._enter(Mode.HOVER, t)

@@ -84,6 +84,39 @@ def test_unreachable_goal_lands_with_the_reason():
     assert "not connected" in (m.failure or "")
 
 
+class _BlockedThenUnreachable:
+    """A path east that becomes blocked at ``t_block`` [s]; the next goal is unreachable."""
+
+    def __init__(self, mission_clock: list[float], t_block: float) -> None:
+        self.clock, self.t_block, self.calls = mission_clock, t_block, 0
+
+    def next_path(self, position, grid):  # noqa: ANN001, ANN201
+        self.calls += 1
+        if self.calls > 1:
+            raise MissionError("goal (9.00, 9.00) is not connected to the start")
+        return np.array([position, [12.0, 2.0, 1.0]])
+
+    def path_blocked(self, path, grid) -> bool:  # noqa: ANN001
+        return self.clock[0] >= self.t_block
+
+
+def test_a_path_dropped_mid_flight_without_a_next_one_hovers_where_the_vehicle_is():
+    clock = [0.0]
+    m = Mission(_BlockedThenUnreachable(clock, t_block=8.0), MissionConfig())
+    pos, t = HOME.copy(), 0.0
+    while m.mode != Mode.HOVER and t < 30.0:
+        clock[0] = t
+        out = m.update(t, _estimate(t, pos))
+        pos = out.setpoint.position.copy() if out.armed else pos
+        t += 0.01
+    dropped_at = pos.copy()
+    assert m.mode == Mode.HOVER and 2.0 < dropped_at[0] < 11.0  # mid-way along the path
+    sp = m.update(t, _estimate(t, pos)).setpoint
+    assert np.allclose(sp.position, dropped_at, atol=0.05) and np.allclose(sp.velocity, 0.0)
+    assert _fly_from(m, t, pos, 60.0)[-1] == Mode.LANDED
+    assert "not connected" in (m.failure or "")
+
+
 def test_manual_sticks_move_the_hold_point_and_release_hovers():
     m = Mission(WaypointTask(np.array([[1.0, 2.0, 1.0]])), MissionConfig(hover_s=100.0))
     pos = HOME.copy()
