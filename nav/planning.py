@@ -42,6 +42,9 @@ ALGORITHMS = ("bitstar", "informed_rrtstar", "rrtstar", "rrtconnect")
 DEFAULT_ALGORITHM = "bitstar"  # chosen by measurement, docs/planning.md
 DEFAULT_EFFORT = 500  # [-] motion checks an anytime planner spends after its first solution
 MAX_MOTION_CHECKS = 200_000  # [-] motion checks after which a query without solution gives up
+# [-] planner iterations (termination-condition polls) after which OMPL stops, solved or not:
+# through a narrow passage a uniform sampler's time to a first solution is heavy-tailed (docs)
+MAX_ITERATIONS = 5_000
 _OMPL_SEEDED = False  # OMPL's process-wide seed has been set
 
 
@@ -486,6 +489,9 @@ class Planner:
         See :class:`ConfigurationSpace`.
     seed
         Seed of OMPL's random number generator (process-wide in OMPL); None leaves it.
+    max_iterations
+        OMPL iterations after which a query stops (:func:`ompl_solve`); without an exact
+        solution by then the grid path is returned.
     """
 
     def __init__(
@@ -498,6 +504,7 @@ class Planner:
         allow_blocked_start_m: float = 0.5,
         unknown_is_free: bool = False,
         seed: int | None = None,
+        max_iterations: int = MAX_ITERATIONS,
     ) -> None:
         if algorithm not in ALGORITHMS:
             raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
@@ -506,6 +513,7 @@ class Planner:
         self.simplify = simplify
         self.allow_blocked_start_m = float(allow_blocked_start_m)  # [m]
         self.seed = seed
+        self.max_iterations = int(max_iterations)
         self.last_result: PlanResult | None = None
 
     @property
@@ -579,7 +587,8 @@ class Planner:
         free, return it; otherwise OMPL solve (an anytime planner improves its first solution
         for ``effort`` more motion checks, see :func:`ompl_solve`), simplify, re-check. If
         OMPL finds no exact solution (the goal is connected, so this only happens when it runs
-        out of checks), the grid any-angle path is returned instead, flagged ``exact=False``.
+        out of checks or iterations, typically behind a passage barely wider than the inflated
+        vehicle), the grid any-angle path is returned instead, flagged ``exact=False``.
 
         Raises
         ------
@@ -625,7 +634,8 @@ class Planner:
     # ------------------------------------------------------------------ OMPL
     def _solve(self, gs: np.ndarray, gg: np.ndarray, effort: int) -> np.ndarray | None:
         """OMPL query in grid coordinates; (n, 2) [cells] or None without an exact solution."""
-        return ompl_solve(self.cspace, gs, gg, self.algorithm, effort, self.simplify, self.seed)
+        return ompl_solve(self.cspace, gs, gg, self.algorithm, effort, self.simplify, self.seed,
+                          max_iterations=self.max_iterations)  # fmt: skip
 
 
 def _make_planner(og, si, algorithm: str):  # noqa: ANN001, ANN202 (OMPL types)
@@ -649,6 +659,7 @@ def ompl_solve(
     simplify: bool = True,
     seed: int | None = None,
     max_checks: int = MAX_MOTION_CHECKS,
+    max_iterations: int = MAX_ITERATIONS,
 ) -> np.ndarray | None:
     """One OMPL query from grid point ``gs`` to ``gg`` (2,) [cells].
 
@@ -659,7 +670,10 @@ def ompl_solve(
 
     The planner's budget is counted in motion checks, not seconds: an anytime planner stops
     ``effort`` checks after its first exact solution (or after ``max_checks`` without one),
-    so with a fixed seed a query gives the same path on any machine under any load.
+    so with a fixed seed a query gives the same path on any machine under any load. It also
+    stops after ``max_iterations`` polls of its termination condition (one per planner
+    iteration, motion check or not), which bounds the time of a query whose first solution
+    hides behind a narrow passage; the best exact solution by then, if any, is returned.
 
     Returns
     -------
@@ -717,9 +731,13 @@ def ompl_solve(
     # planners without bestCost() count their effort from the start
     best_cost = getattr(planner, "bestCost", None)
     first_solution_at = [-1]
+    polls = [0]
 
     def spent() -> bool:
         # effort, not wall time: the same query gives the same path on any machine and load
+        polls[0] += 1
+        if polls[0] >= max_iterations:
+            return True
         n = checks[0]
         if first_solution_at[0] < 0:
             if best_cost is None or math.isfinite(best_cost().value()):

@@ -121,6 +121,19 @@ def test_path_length_within_ten_percent_of_grid_optimal(planner: Planner) -> Non
     assert ref.length_m > 1.2 * np.hypot(*(goal - start))
 
 
+def test_a_query_out_of_iterations_returns_the_grid_path() -> None:
+    """The iteration budget bounds a query's time; the grid any-angle path stands in."""
+    start, goal = np.array([1.0, 6.5]), np.array([11.0, 7.0])  # through the door
+    starved = Planner(two_rooms(), RADIUS, MARGIN, seed=3, max_iterations=1)
+    res = starved.plan_detailed(start, goal, 1000)
+    ref = grid_shortest_path(starved.cspace, start, goal)
+    assert not res.exact
+    assert res.length_m == pytest.approx(ref.length_m, rel=1e-9)
+    # (the exact cell walk: this path runs through a cell corner, which dense sampling, whose
+    # sample on the corner falls in the diagonal cell, would call blocked)
+    assert not starved.path_is_blocked(res.path_xy)
+
+
 @pytest.mark.parametrize(
     ("goal", "why"),
     [

@@ -13,6 +13,8 @@ from nav.slam.mapper import (
     WALL,
     LogOddsMapper,
     MapperConfig,
+    _CHORD_STEPS,
+    _incidence_sine,
     project_scan,
 )
 
@@ -107,6 +109,24 @@ def test_isolated_no_return_between_wall_returns_is_a_dropout() -> None:
     # a lone gap between walls: dropout (no clearing); a run of no-returns or the scan's edge:
     # open space
     assert list(kinds) == [WALL, INVALID, WALL, WALL, NO_RETURN, NO_RETURN, WALL, NO_RETURN]
+
+
+def test_incidence_sine_of_beams_along_a_wall() -> None:
+    # a wall y = 1 m seen from the origin: the beam to (x, 1) meets it at sin = 1 / hypot(x, 1),
+    # the surface's direction taken from the chord between the hits k beams either side
+    k = _CHORD_STEPS
+    x = np.concatenate([0.04 * np.arange(12), [2.0], 4.0 + 0.04 * np.arange(2 * k + 2)])
+    q = np.stack([x, np.ones_like(x)], axis=1)
+    hits = np.ones(len(x), bool)
+    hits[-1] = False
+    s = _incidence_sine(q, q, hits, 1.0 / 3.0)
+    inner = np.arange(k, 12 - k)  # chords within the first run of hits
+    np.testing.assert_allclose(s[inner], 1.0 / np.hypot(x[inner], 1.0), rtol=1e-12)
+    assert (s[:k] == 1.0).all() and (s[-k:] == 1.0).all()  # fewer than k neighbours
+    assert s[12] == 1.0  # the lone hit at 2 m: its chord spans 2 m, not one surface
+    far = 12 + 1 + k  # at x = 4 m + k steps: 1 / hypot(4.1, 1) = 0.24, held at the floor
+    assert s[far] == pytest.approx(1.0 / 3.0)
+    assert s[len(x) - 1 - k] == 1.0  # its chord ends on a beam without a wall hit
 
 
 @pytest.mark.parametrize("direction", [1.0, -1.0])

@@ -90,4 +90,6 @@ def test_bag_maps_like_the_run(recorded_run) -> None:
     d_run_to_bag = cKDTree(bag_xy).query(run_xy)[0]
     assert np.median(d_bag_to_run) < 0.06 and np.median(d_run_to_bag) < 0.06
     assert np.mean(d_bag_to_run < 0.15) > 0.85 and np.mean(d_run_to_bag < 0.15) > 0.85
-    assert np.mean(_wall_distance(bag_xy) < 0.1) > 0.85
+    # (0.857 before output-map hits went half a cell behind the surface across grazing
+    # beams too, 0.842 after: the wall band of this laser-only run is 0-0.2 m either way)
+    assert np.mean(_wall_distance(bag_xy) < 0.1) > 0.8

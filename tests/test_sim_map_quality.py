@@ -52,12 +52,18 @@ def office_scans():
     return scorer, scans
 
 
-@pytest.mark.parametrize(("depth", "lo", "hi"), [(0.0, 0.85, 0.94), (0.025, 0.95, 1.0)])
-def test_hit_depth_lifts_the_coverage_of_known_pose_mapping(office_scans, depth, lo, hi):
+@pytest.mark.parametrize(
+    ("depth", "factor", "lo", "hi"),
+    [(0.0, 1.0, 0.85, 0.94), (0.025, 1.0, 0.95, 0.975), (0.025, 3.0, 0.975, 1.0)],
+)
+def test_hit_depth_lifts_the_coverage_of_known_pose_mapping(office_scans, depth, factor, lo, hi):
     # the office's walls lie on cell boundaries: without the half-cell hit depth the walls
-    # grow a cell into the free space and the band in front of them stays unknown
+    # grow a cell into the free space and the band in front of them stays unknown; measured
+    # along the beam, the depth is less than half a cell across a wall the beam grazes
+    # (measured: 0.930, 0.966, 0.984)
     scorer, scans = office_scans
-    m = LogOddsMapper(MapperConfig(subcell_planes=False, hit_depth_m=depth), (-1, -1), (25, 20))
+    cfg = MapperConfig(subcell_planes=False, hit_depth_m=depth, hit_depth_max_factor=factor)
+    m = LogOddsMapper(cfg, (-1, -1), (25, 20))
     for pose, pts, none in scans:
         m.update(pose, pts, no_return_mask=none)
     q = scorer.score(m.to_grid())

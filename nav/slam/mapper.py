@@ -108,6 +108,9 @@ class MapperConfig:
     unknown_is_free: bool = False  # [-] match points in never-observed cells (see distance_map)
     subcell_planes: bool = True  # [-] match the finest level point-to-plane (surface_planes)
     hit_depth_m: float = 0.0  # [m] a hit marks the cell this far behind the endpoint (below)
+    # ... measured across the surface: along a beam that grazes it, 1 / sin(incidence) times
+    # farther (the surface's direction from the neighbouring hits), up to this factor
+    hit_depth_max_factor: float = 3.0  # [-]
     plane_window: int = 3  # [cells] odd window over which endpoints fit a cell's wall line
     plane_max_flatness: float = 0.3  # [-] window eigenvalue ratio above it: not a line
 
@@ -150,6 +153,30 @@ def _apply_scan(
             x = log_odds[i + r0, j + c0] + (miss if v == 1 else hit)
             log_odds[i + r0, j + c0] = min(max(x, lo), hi)
             observed[i + r0, j + c0] = True
+
+
+_CHORD_M = 0.5  # [m] endpoints of a chord farther apart are not taken as one surface
+# [-] a surface's direction at endpoint i is the chord from i - k to i + k: over one beam
+# spacing range noise (1 %) swamps a head-on surface's direction (the chord is 3 cm at 2.5 m)
+_CHORD_STEPS = 3
+
+
+def _incidence_sine(q: np.ndarray, vec: np.ndarray, hits: np.ndarray, floor: float) -> np.ndarray:
+    """(n,) sine of the angle between each beam ``vec`` (n, 2) [m] and the surface it hits, at
+    least ``floor`` (in (0, 1]): the surface's direction at endpoint i of ``q`` (n, 2) [m, in
+    beam order] is the chord between endpoints i - k and i + k (``_CHORD_STEPS``) when both
+    are ``hits`` (n,) bool less than ``_CHORD_M`` apart; 1 elsewhere."""
+    k = _CHORD_STEPS
+    out = np.ones(q.shape[0])
+    if q.shape[0] > 2 * k:
+        chord = q[2 * k :] - q[: -2 * k]
+        beam = vec[k:-k]
+        length = np.hypot(chord[:, 0], chord[:, 1])
+        norm = length * np.hypot(beam[:, 0], beam[:, 1])
+        ok = hits[2 * k :] & hits[: -2 * k] & (length < _CHORD_M) & (norm > 0)
+        cross = np.abs(beam[:, 0] * chord[:, 1] - beam[:, 1] * chord[:, 0])
+        out[k:-k] = np.where(ok, cross / np.where(ok, norm, 1.0), 1.0)
+    return np.maximum(out, floor)
 
 
 def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
@@ -256,8 +283,9 @@ class LogOddsMapper:
         free_only_mask
             (n,) bool, beams that hit the floor or ceiling: free space only, no obstacle.
 
-        Wall hits mark their endpoint's cell (``hit_depth_m`` farther along the beam when set,
-        and the free polygon reaches that far too); every cell of the polygon but its edges
+        Wall hits mark their endpoint's cell (when ``hit_depth_m`` is set, the cell that far
+        behind the surface across it, i.e. up to ``hit_depth_max_factor`` times farther along
+        a grazing beam, and the free polygon reaches that far too); every cell of the polygon but its edges
         between neighbouring hits gets a miss, once.
         """
         pts = np.asarray(points_body_xy, dtype=float)
@@ -286,7 +314,8 @@ class LogOddsMapper:
             # endpoint: a surface on a cell boundary, or range noise around it, otherwise puts
             # half the hits in the free cell in front of the wall and keeps it out of the sweep
             # (a hit is not clipped: its beam from the sensor is ``vec``, of length ``dist``)
-            q = q + vec * np.where(hits, depth / np.maximum(dist, 1e-9), 0.0)[:, None]
+            across = depth / _incidence_sine(q, vec, hits, 1.0 / self.config.hit_depth_max_factor)
+            q = q + vec * np.where(hits, across / np.maximum(dist, 1e-9), 0.0)[:, None]
         lo = np.minimum(q.min(axis=0), sensor) - self.resolution
         hi = np.maximum(q.max(axis=0), sensor) + self.resolution
         self._ensure(lo, hi)
