@@ -60,6 +60,8 @@ class MissionConfig:
     hover_s: float = 2.0  # [s] hover at the last goal before landing
     max_speed_mps: float = 1.0  # [m/s] horizontal speed limit
     max_accel_mps2: float = 1.0  # [m/s^2] acceleration limit
+    # [m/s] above it a new path starts where the vehicle can stop (Mission._path_start)
+    moving_speed_mps: float = 0.1
     max_yaw_rate_radps: float = 1.0  # [rad/s]
     touchdown_height_m: float = 0.06  # [m] above the resting height: counts as landed
     return_home: bool = False  # fly back to the start when the task is exhausted
@@ -337,7 +339,6 @@ class Mission:
         self._last_t = 0.0
         self._hover_duration = 0.0  # [s] how long the current HOVER lasts
         self._last_replan_check = -math.inf
-        self._carry_velocity: np.ndarray | None = None  # [m/s] of a replaced reference
 
     # ------------------------------------------------------------------ public
     @property
@@ -443,7 +444,6 @@ class Mission:
             else:
                 return self._hold_setpoint(t)
         if self.mode == Mode.FLY and self._reference is not None and self._replan_due(t, grid):
-            self._carry_velocity = self._reference.sample(t).velocity  # fly on, no stop
             self._reference = None  # the path is blocked or the goal is stale: choose again
         if self.mode in (Mode.TAKEOFF, Mode.FLY, Mode.RETURN_HOME) and (
             self._reference is None or self._reference.done(t)
@@ -480,7 +480,7 @@ class Mission:
             return
         self.mode = Mode.FLY
         try:
-            path = self.task.next_path(self._cruise_point(est.position), grid)
+            path = self.task.next_path(self._cruise_point(self._path_start(est)), grid)
         except MissionError as exc:
             self.failure = str(exc)
             self._hover(t, est, self.config.hover_s)
@@ -527,11 +527,12 @@ class Mission:
 
     def _go_home(self, t: float, est: StateEstimate) -> None:
         assert self.home is not None
-        path = np.vstack([self._cruise_point(est.position), self._cruise_point(self.home)])
+        start = self._path_start(est)
+        path = np.vstack([self._cruise_point(start), self._cruise_point(self.home)])
         planner = getattr(self.task, "plan_home", None)
         if planner is not None:
             try:
-                path = planner(est.position, self.home)
+                path = planner(start, self.home)
             except MissionError as exc:
                 self._hover_then_land(t, est, str(exc))
                 return
@@ -539,9 +540,32 @@ class Mission:
         self._follow(t, est, path)
         self._enter(Mode.RETURN_HOME, t)
 
+    def _braking_point(self, est: StateEstimate) -> np.ndarray | None:
+        """(3,) [m] where the vehicle comes to rest from its horizontal velocity at
+        ``max_accel_mps2`` along a straight line, or None when it is (nearly) at rest."""
+        v = est.velocity[:2]
+        speed = math.hypot(v[0], v[1])
+        if speed < self.config.moving_speed_mps:
+            return None
+        p = est.position.copy()
+        p[:2] += v * (speed / (2.0 * self.config.max_accel_mps2))
+        return p
+
+    def _path_start(self, est: StateEstimate) -> np.ndarray:
+        """(3,) [m] where a new path starts: the braking point when the vehicle is moving
+        (a path that leaves at a sharp angle to the motion would otherwise start from rest
+        where the vehicle is, and the position loop brake it past the planned free space:
+        0.5 m at 1.4 m/s), else where it is."""
+        via = self._braking_point(est)
+        return est.position if via is None else via
+
     def _follow(self, t: float, est: StateEstimate, path: np.ndarray) -> None:
+        """Fly ``path`` (n, 3) [m], planned from :meth:`_path_start`: from the estimate, at
+        its velocity, straight to the braking point (when moving), then the path."""
         cfg = self.config
-        path = np.vstack([est.position, path[1:]]) if len(path) > 1 else path
+        via = self._braking_point(est)
+        head = [est.position] if via is None else [est.position, self._cruise_point(via)]
+        path = np.vstack([*head, path[1:]]) if len(path) > 1 else path
         self._reference = Reference(
             path,
             start_time_s=t,
@@ -549,9 +573,8 @@ class Mission:
             max_speed_mps=cfg.max_speed_mps,
             max_accel_mps2=cfg.max_accel_mps2,
             max_yaw_rate_radps=cfg.max_yaw_rate_radps,
-            start_velocity=self._carry_velocity,
+            start_velocity=est.velocity,
         )
-        self._carry_velocity = None
 
     def _hover(self, t: float, est: StateEstimate, duration_s: float) -> None:
         """Hover for ``duration_s`` [s], then land: at the end of the current reference (the

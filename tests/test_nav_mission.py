@@ -117,6 +117,54 @@ def test_a_path_dropped_mid_flight_without_a_next_one_hovers_where_the_vehicle_i
     assert "not connected" in (m.failure or "")
 
 
+class _EastThenNorth:
+    """A path east that becomes blocked at ``t_block`` [s]; the next one leaves north."""
+
+    def __init__(self, mission_clock: list[float], t_block: float) -> None:
+        self.clock, self.t_block, self.starts, self.times = mission_clock, t_block, [], []
+
+    def next_path(self, position, grid):  # noqa: ANN001, ANN201
+        self.starts.append(np.array(position, float))
+        self.times.append(self.clock[0])
+        if len(self.starts) == 1:
+            return np.array([position, [20.0, 2.0, 1.0]])
+        self.t_block = np.inf
+        return np.array([position, [position[0], 8.0, 1.0]])
+
+    def path_blocked(self, path, grid) -> bool:  # noqa: ANN001
+        return self.clock[0] >= self.t_block
+
+
+def test_a_path_replaced_in_flight_starts_where_the_vehicle_can_stop():
+    # flying east at full speed when the path is blocked: the new path (north) is planned
+    # from the braking point v^2 / (2 a) ahead, and the setpoint keeps its velocity
+    cfg = MissionConfig()
+    clock = [0.0]
+    task = _EastThenNorth(clock, t_block=12.0)
+    m = Mission(task, cfg)
+    pos, vel, t = HOME.copy(), np.zeros(3), 0.0
+    trace = []
+    while t < 20.0:
+        clock[0] = t
+        est = StateEstimate(t, pos.copy(), vel.copy(), np.array([0, 0, 0, 1.0]), np.zeros(3))
+        sp = m.update(t, est).setpoint
+        trace.append((t, sp.position.copy(), sp.velocity.copy()))
+        pos, vel = sp.position.copy(), sp.velocity.copy()
+        t += 0.01
+    assert len(task.starts) >= 2
+    i = next(k for k, (tk, _, _) in enumerate(trace) if tk >= task.times[1])  # the replan
+    p_block, v_block = trace[i - 1][1], trace[i - 1][2]
+    assert v_block[0] == pytest.approx(cfg.max_speed_mps, abs=1e-6)  # cruising east
+    stop = cfg.max_speed_mps**2 / (2.0 * cfg.max_accel_mps2)
+    np.testing.assert_allclose(task.starts[1][:2], p_block[:2] + [stop, 0.0], atol=0.02)
+    # no velocity step at the replan (1 m/s before: the new path left from rest), but for
+    # the corner blend at the braking point, which shortens the braking line by its trim
+    assert np.linalg.norm(trace[i][2] - v_block) < 0.2
+    x_after = max(p[0] for _, p, _ in trace[i:])
+    assert x_after == pytest.approx(p_block[0] + stop, abs=0.03)  # braked along the motion
+    assert trace[-1][1][1] > 4.0  # and then flew north
+
+
 def test_manual_sticks_move_the_hold_point_and_release_hovers():
     m = Mission(WaypointTask(np.array([[1.0, 2.0, 1.0]])), MissionConfig(hover_s=100.0))
     pos = HOME.copy()
