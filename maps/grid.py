@@ -217,6 +217,21 @@ class OccupancyGrid:
         """
         return self.distance_field() <= radius_m
 
+    def window(self, x0: int, y0: int, x1: int, y1: int) -> OccupancyGrid:
+        """The sub-grid of cell columns [x0, x1) and rows [y0, y1), clipped to the grid: a
+        view of the same probabilities, resolution and thresholds, its origin at the window's
+        first cell corner."""
+        x0, y0 = max(int(x0), 0), max(int(y0), 0)
+        x1, y1 = min(int(x1), self.width), min(int(y1), self.height)
+        ox, oy = self.grid_to_world(np.array([float(x0), float(y0)]))
+        return OccupancyGrid(
+            self.prob[y0:y1, x0:x1],
+            self.resolution,
+            (float(ox), float(oy), self.origin[2]),
+            self.occupied_thresh,
+            self.free_thresh,
+        )
+
     def copy(self) -> OccupancyGrid:
         """A deep copy (the probability array is copied)."""
         return OccupancyGrid(

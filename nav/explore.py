@@ -70,18 +70,8 @@ def crop_grid(grid: OccupancyGrid, mask: np.ndarray, pad: int) -> tuple[Occupanc
     if ys.size == 0:
         return grid, 0, 0
     x0 = max(int(xs.min()) - pad, 0)
-    x1 = min(int(xs.max()) + pad + 1, grid.width)
     y0 = max(int(ys.min()) - pad, 0)
-    y1 = min(int(ys.max()) + pad + 1, grid.height)
-    ox, oy = grid.grid_to_world(np.array([float(x0), float(y0)]))
-    sub = OccupancyGrid(
-        grid.prob[y0:y1, x0:x1],
-        grid.resolution,
-        (float(ox), float(oy), grid.origin[2]),
-        grid.occupied_thresh,
-        grid.free_thresh,
-    )
-    return sub, x0, y0
+    return grid.window(x0, y0, int(xs.max()) + pad + 1, int(ys.max()) + pad + 1), x0, y0
 
 
 def frontier_mask(grid: OccupancyGrid) -> np.ndarray:

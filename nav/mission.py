@@ -32,7 +32,7 @@ from maps.grid import OccupancyGrid
 from nav.angles import yaw_from_quaternion
 from nav.explore import Frontier, FrontierExplorer
 from nav.msgs import Setpoint, StateEstimate
-from nav.planning import DEFAULT_EFFORT, Planner
+from nav.planning import DEFAULT_EFFORT, Planner, window_cspace
 from nav.reference import Reference
 
 
@@ -60,8 +60,9 @@ class MissionConfig:
     hover_s: float = 2.0  # [s] hover at the last goal before landing
     max_speed_mps: float = 1.0  # [m/s] horizontal speed limit
     max_accel_mps2: float = 1.0  # [m/s^2] acceleration limit
-    # [m/s] above it a new path starts where the vehicle can stop (Mission._path_start)
-    moving_speed_mps: float = 0.1
+    # [m/s] above it a new path starts where the vehicle can stop (Mission._path_start); a
+    # stop from below it overshoots a few centimetres (0.5 m/s: 6 cm)
+    moving_speed_mps: float = 0.5
     max_yaw_rate_radps: float = 1.0  # [rad/s]
     touchdown_height_m: float = 0.06  # [m] above the resting height: counts as landed
     return_home: bool = False  # fly back to the start when the task is exhausted
@@ -136,11 +137,16 @@ class _PlanningTask:
         once per map object and margin."""
         cfg = self.planning
         margin = cfg.margin_m if margin_m is None else margin_m
-        if grid is not self._grid:
-            self._grid, self._planners = grid, {}
+        self._use_map(grid)
         if margin not in self._planners:
             self._planners[margin] = Planner(grid, cfg.robot_radius_m, margin, seed=0)
         return self._planners[margin]
+
+    def _use_map(self, grid: OccupancyGrid) -> None:
+        """Make ``grid`` the latest map (the way home is planned on it); planners on an older
+        map are dropped."""
+        if grid is not self._grid:
+            self._grid, self._planners = grid, {}
 
     def _plan(self, grid: OccupancyGrid | None, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
         if grid is None:
@@ -157,12 +163,13 @@ class _PlanningTask:
         count."""
         if grid is None or len(path) < 2:
             return False
-        cs = self._planner_for(grid, self.planning.check_margin_m).cspace
+        self._use_map(grid)
+        cfg = self.planning
         xy = np.asarray(path, dtype=float)[:, :2]
-        g0 = cs.to_grid(xy[0])
-        if not cs.grid_point_free(float(g0[0]), float(g0[1])):
-            xy = xy[1:]
-        return len(xy) >= 2 and not cs.path_is_free(xy)
+        cs, g = window_cspace(grid, xy, cfg.robot_radius_m, cfg.check_margin_m)
+        if not cs.grid_point_free(float(g[0, 0]), float(g[0, 1])):
+            g = g[1:]
+        return len(g) >= 2 and not cs.grid_path_is_free(g)
 
     def plan_home(self, position: np.ndarray, home: np.ndarray) -> np.ndarray:
         """(n, 2) a path from ``position`` back to ``home`` on the last map [m]: planned with
@@ -542,10 +549,15 @@ class Mission:
 
     def _braking_point(self, est: StateEstimate) -> np.ndarray | None:
         """(3,) [m] where the vehicle comes to rest from its horizontal velocity at
-        ``max_accel_mps2`` along a straight line, or None when it is (nearly) at rest."""
+        ``max_accel_mps2`` along a straight line; None below ``moving_speed_mps`` or when it
+        is not moving the way it faces (within 45 deg: the braking line is flown without
+        turning, and a reference turning on it would pivot from rest)."""
         v = est.velocity[:2]
         speed = math.hypot(v[0], v[1])
         if speed < self.config.moving_speed_mps:
+            return None
+        yaw = _yaw_of(est.quaternion)
+        if (v[0] * math.cos(yaw) + v[1] * math.sin(yaw)) < speed * math.cos(math.pi / 4):
             return None
         p = est.position.copy()
         p[:2] += v * (speed / (2.0 * self.config.max_accel_mps2))

@@ -257,7 +257,10 @@ class ConfigurationSpace:
 
     def path_is_free(self, path_xy: np.ndarray) -> bool:
         """True when every segment of the (n, 2) world polyline [m] is free."""
-        g = self.to_grid(np.asarray(path_xy, dtype=float)[:, :2])
+        return self.grid_path_is_free(self.to_grid(np.asarray(path_xy, dtype=float)[:, :2]))
+
+    def grid_path_is_free(self, g: np.ndarray) -> bool:
+        """True when every segment of the (n, 2) polyline in grid coordinates [cells] is free."""
         if g.shape[0] == 1:
             return self.grid_point_free(float(g[0, 0]), float(g[0, 1]))
         return all(
@@ -382,6 +385,25 @@ def string_pull(cspace: ConfigurationSpace, g: np.ndarray) -> np.ndarray:
         out.append(g[j])
         i = j
     return np.asarray(out)
+
+
+def window_cspace(
+    grid: OccupancyGrid, xy: np.ndarray, robot_radius_m: float, margin_m: float
+) -> tuple[ConfigurationSpace, np.ndarray]:
+    """The configuration space of the part of ``grid`` around the world points ``xy`` (n, 2)
+    [m], and the points in its grid coordinates (n, 2) [cells]. The window is their bounding
+    box padded by the inflation (plus 2 cells), so its free cells within that box are exactly
+    the whole map's, at the cost of the window; the coordinates are the whole map's minus the
+    window's integer offset, so segment checks give the whole map's answers to the bit. For
+    checking one path against a new map (a whole-map space costs two distance transforms of
+    the map)."""
+    g = grid.world_to_grid(np.asarray(xy, dtype=float)[:, :2])
+    pad = int(math.ceil((robot_radius_m + margin_m) / grid.resolution)) + 2
+    last = np.array([grid.width - 1, grid.height - 1])
+    lo = np.clip(np.floor(g.min(axis=0)).astype(int) - pad, 0, last)  # never empty: points
+    hi = np.maximum(np.floor(g.max(axis=0)).astype(int) + pad + 1, lo + 1)  # off the map
+    window = grid.window(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))
+    return ConfigurationSpace(window, robot_radius_m, margin_m), g - lo
 
 
 def path_length(path: np.ndarray) -> float:

@@ -73,3 +73,14 @@ def test_bad_construction_raises() -> None:
         OccupancyGrid(np.zeros((0, 3)), 0.1)
     with pytest.raises(ValueError):
         OccupancyGrid(np.zeros((2, 3)), 0.0)
+
+
+def test_a_window_is_the_same_cells_in_the_same_place() -> None:
+    # origin yaw 30 deg: the window's cells sit where the map's do, clipped at the map's edge
+    prob = np.random.default_rng(0).uniform(0.0, 1.0, (20, 30))
+    g = OccupancyGrid(prob, 0.1, (1.0, -2.0, math.radians(30.0)))
+    w = g.window(25, -4, 40, 6)  # columns 25..29, rows 0..5 after clipping
+    assert (w.width, w.height) == (5, 6)
+    np.testing.assert_array_equal(w.prob, g.prob[0:6, 25:30])
+    cells = np.array([[0, 0], [4, 5], [2, 3]])
+    np.testing.assert_allclose(w.cell_to_world(cells), g.cell_to_world(cells + [25, 0]))

@@ -16,6 +16,7 @@ from nav.planning import (
     UnreachableGoalError,
     grid_shortest_path,
     path_length,
+    window_cspace,
 )
 
 RES = 0.1  # [m/cell]
@@ -119,6 +120,31 @@ def test_path_length_within_ten_percent_of_grid_optimal(planner: Planner) -> Non
     assert res.length_m / ref.length_16_m <= 1.10
     # and it did have to go around: through the door, much longer than the straight line
     assert ref.length_m > 1.2 * np.hypot(*(goal - start))
+
+
+def test_a_path_checked_in_a_window_gets_the_whole_maps_answer() -> None:
+    grid = two_rooms()
+    grid.prob[60:75, 10:40] = np.nan  # an unknown patch: blocked and inflated too
+    whole = ConfigurationSpace(grid, RADIUS, MARGIN)
+    rng = np.random.default_rng(4)
+    answers = []
+    for _ in range(300):
+        xy = rng.uniform([0.0, 0.0], [12.0, 8.0], (3, 2))
+        xy[1:] = xy[0] + np.clip(xy[1:] - xy[0], -2.0, 2.0)  # short paths: small windows
+        window, g = window_cspace(grid, xy, RADIUS, MARGIN)
+        answers.append(whole.path_is_free(xy))
+        assert window.grid_path_is_free(g) == answers[-1]
+        assert window.width * window.height < whole.width * whole.height
+    assert 30 < sum(answers) < 270  # both answers occur
+    # through a grid corner, exactly (cell centres (1.5, 1.5) and (3.5, 3.5) of 0.1 m cells):
+    # the window's coordinates are the map's shifted by whole cells, so the corner stays one
+    corner = np.array([[2.05, 1.35], [2.35, 1.65]])
+    window, g = window_cspace(grid, corner, RADIUS, MARGIN)
+    g_whole = whole.to_grid(corner)
+    np.testing.assert_array_equal(g - np.floor(g), g_whole - np.floor(g_whole))
+    off_map = np.array([[20.0, 3.0], [21.0, 3.5]])  # beyond the 12 m map: blocked, no error
+    window, g = window_cspace(grid, off_map, RADIUS, MARGIN)
+    assert not window.grid_path_is_free(g) and not whole.path_is_free(off_map)
 
 
 def test_a_query_out_of_iterations_returns_the_grid_path() -> None:

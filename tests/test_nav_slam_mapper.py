@@ -7,13 +7,13 @@ import pytest
 
 from nav.msgs import LaserScan
 from nav.slam.mapper import (
+    _CHORD_STEPS,
     FLOOR_CEILING,
     INVALID,
     NO_RETURN,
     WALL,
     LogOddsMapper,
     MapperConfig,
-    _CHORD_STEPS,
     _incidence_sine,
     project_scan,
 )

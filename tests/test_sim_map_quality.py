@@ -60,7 +60,7 @@ def test_hit_depth_lifts_the_coverage_of_known_pose_mapping(office_scans, depth,
     # the office's walls lie on cell boundaries: without the half-cell hit depth the walls
     # grow a cell into the free space and the band in front of them stays unknown; measured
     # along the beam, the depth is less than half a cell across a wall the beam grazes
-    # (measured: 0.930, 0.966, 0.984)
+    # (measured: 0.930, 0.966, 0.979)
     scorer, scans = office_scans
     cfg = MapperConfig(subcell_planes=False, hit_depth_m=depth, hit_depth_max_factor=factor)
     m = LogOddsMapper(cfg, (-1, -1), (25, 20))

@@ -285,8 +285,8 @@ class LogOddsMapper:
 
         Wall hits mark their endpoint's cell (when ``hit_depth_m`` is set, the cell that far
         behind the surface across it, i.e. up to ``hit_depth_max_factor`` times farther along
-        a grazing beam, and the free polygon reaches that far too); every cell of the polygon but its edges
-        between neighbouring hits gets a miss, once.
+        a grazing beam, and the free polygon reaches that far too); every cell of the polygon
+        but its edges between neighbouring hits gets a miss, once.
         """
         pts = np.asarray(points_body_xy, dtype=float)
         n = pts.shape[0]
