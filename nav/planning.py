@@ -649,9 +649,11 @@ class Planner:
         this planner's map) inflated like this planner's; for replanning after a map update.
         """
         cs = self.cspace
-        if grid is not None and grid is not cs.grid:
-            cs = ConfigurationSpace(grid, cs.robot_radius_m, cs.margin_m)
-        return not cs.path_is_free(np.asarray(path_xy, dtype=float)[:, :2])
+        xy = np.asarray(path_xy, dtype=float)[:, :2]
+        if grid is None or grid is cs.grid:
+            return not cs.path_is_free(xy)
+        window, g = window_cspace(grid, xy, cs.robot_radius_m, cs.margin_m)
+        return not window.grid_path_is_free(g)
 
     # ------------------------------------------------------------------ OMPL
     def _solve(self, gs: np.ndarray, gg: np.ndarray, effort: int) -> np.ndarray | None:
