@@ -63,6 +63,7 @@ class MissionConfig:
     # [m/s] above it a new path starts where the vehicle can stop (Mission._path_start); a
     # stop from below it overshoots a few centimetres (0.5 m/s: 6 cm)
     moving_speed_mps: float = 0.5
+    min_braking_line_m: float = 0.05  # [m] a shorter braking line (free space ends) is none
     max_yaw_rate_radps: float = 1.0  # [rad/s]
     touchdown_height_m: float = 0.06  # [m] above the resting height: counts as landed
     return_home: bool = False  # fly back to the start when the task is exhausted
@@ -170,6 +171,22 @@ class _PlanningTask:
         if not cs.grid_point_free(float(g[0, 0]), float(g[0, 1])):
             g = g[1:]
         return len(g) >= 2 and not cs.grid_path_is_free(g)
+
+    def free_distance(self, start_xy: np.ndarray, end_xy: np.ndarray) -> float:
+        """How far [m] the straight line from ``start_xy`` toward ``end_xy`` (world (2,) [m])
+        stays in the free space paths are planned in (the latest map, the safety margin): its
+        length when all of it does, 0 when the start does not, else up to the first blocked
+        cell (sampled at a fifth of a cell). Without a map, the whole length."""
+        a, b = np.asarray(start_xy, dtype=float)[:2], np.asarray(end_xy, dtype=float)[:2]
+        length = float(np.hypot(*(b - a)))
+        if self._grid is None or length == 0.0:
+            return length
+        cfg = self.planning
+        cs, g = window_cspace(self._grid, np.array([a, b]), cfg.robot_radius_m, cfg.margin_m)
+        n = int(math.ceil(5.0 * length / self._grid.resolution)) + 1
+        pts = np.floor(g[0] + np.linspace(0.0, 1.0, n)[:, None] * (g[1] - g[0])).astype(int)
+        blocked = np.flatnonzero(~cs.cells_free(pts[:, 0], pts[:, 1]))
+        return length if blocked.size == 0 else length * max(int(blocked[0]) - 1, 0) / (n - 1)
 
     def plan_home(self, position: np.ndarray, home: np.ndarray) -> np.ndarray:
         """(n, 2) a path from ``position`` back to ``home`` on the last map [m]: planned with
@@ -549,9 +566,11 @@ class Mission:
 
     def _braking_point(self, est: StateEstimate) -> np.ndarray | None:
         """(3,) [m] where the vehicle comes to rest from its horizontal velocity at
-        ``max_accel_mps2`` along a straight line; None below ``moving_speed_mps`` or when it
-        is not moving the way it faces (within 45 deg: the braking line is flown without
-        turning, and a reference turning on it would pivot from rest)."""
+        ``max_accel_mps2`` along a straight line, or where that line leaves the free space
+        (the task's ``free_distance``: the reference then brakes harder, from a lower start
+        speed); None below ``moving_speed_mps``, when it is not moving the way it faces
+        (within 45 deg: the braking line is flown without turning, and a reference turning
+        on it would pivot from rest), or when less than ``min_braking_line_m`` is free."""
         v = est.velocity[:2]
         speed = math.hypot(v[0], v[1])
         if speed < self.config.moving_speed_mps:
@@ -560,7 +579,13 @@ class Mission:
         if (v[0] * math.cos(yaw) + v[1] * math.sin(yaw)) < speed * math.cos(math.pi / 4):
             return None
         p = est.position.copy()
-        p[:2] += v * (speed / (2.0 * self.config.max_accel_mps2))
+        stop = speed / (2.0 * self.config.max_accel_mps2)  # [s]: v * stop is the distance
+        room = getattr(self.task, "free_distance", None)
+        if room is not None:  # never into blocked space: a shorter line brakes harder
+            stop = room(p[:2], p[:2] + v * stop) / speed
+        if stop * speed < self.config.min_braking_line_m:
+            return None
+        p[:2] += v * stop
         return p
 
     def _path_start(self, est: StateEstimate) -> np.ndarray:

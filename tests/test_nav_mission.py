@@ -266,3 +266,25 @@ def test_the_way_home_is_planned_around_walls_and_ends_at_home() -> None:
     task2._planner_for(shut)
     with pytest.raises(MissionError, match="no path home"):
         task2.plan_home(np.array([5.0, 1.0, 1.0]), home)
+
+
+def test_the_braking_line_ends_where_the_planned_free_space_does() -> None:
+    from nav.mission import GotoTask
+
+    task = GotoTask(np.array([5.0, 1.0, 1.0]))
+    task._planner_for(_walled_room())  # the latest map: the wall at x = 2.95-3.05 m
+    clearance = task.planning.robot_radius_m + task.planning.margin_m  # 0.45 m
+    # from x = 1.5 toward the wall: free up to the cell centres 0.45 m from the wall's
+    free = task.free_distance(np.array([1.5, 1.5]), np.array([4.0, 1.5]))
+    assert free == pytest.approx(2.95 - clearance - 1.5, abs=0.06)
+    assert task.free_distance(np.array([1.5, 1.5]), np.array([2.0, 1.5])) == 0.5  # all free
+    assert task.free_distance(np.array([2.8, 1.5]), np.array([2.0, 1.5])) == 0.0  # in the margin
+    # flying east at 1 m/s: the braking line (0.5 m) whole, cut at the margin, or none
+    m = Mission(task, MissionConfig())
+    est = StateEstimate(0.0, np.array([1.4, 1.5, 1.0]), np.array([1.0, 0.0, 0.0]),
+                        np.array([0, 0, 0, 1.0]), np.zeros(3))  # fmt: skip
+    assert m._braking_point(est)[0] == pytest.approx(1.9)
+    est.position[0] = 2.2  # 0.3 m before the margin
+    assert m._braking_point(est)[0] == pytest.approx(2.95 - clearance, abs=0.06)
+    est.position[0] = 2.52  # less than min_braking_line_m (5 cm) before it: no braking line
+    assert m._braking_point(est) is None
