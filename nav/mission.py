@@ -29,7 +29,7 @@ import numpy as np
 
 from maps.errors import MissionError
 from maps.grid import OccupancyGrid
-from nav.angles import yaw_from_quaternion
+from nav.angles import wrap_angle, yaw_from_quaternion
 from nav.explore import Frontier, FrontierExplorer
 from nav.msgs import Setpoint, StateEstimate
 from nav.planning import DEFAULT_EFFORT, Planner, window_cspace
@@ -64,6 +64,9 @@ class MissionConfig:
     # stop from below it overshoots a few centimetres (0.5 m/s: 6 cm)
     moving_speed_mps: float = 0.5
     min_braking_line_m: float = 0.05  # [m] a shorter braking line (free space ends) is none
+    # [rad] the braking line only when moving within this of the heading: the shortest line
+    # (0.125 m from 0.5 m/s, 0.5 s) turns 7 deg at 2 rad/s^2 (a pivot from rest otherwise)
+    braking_max_yaw_offset_rad: float = math.radians(7.0)
     max_yaw_rate_radps: float = 1.0  # [rad/s]
     touchdown_height_m: float = 0.06  # [m] above the resting height: counts as landed
     return_home: bool = False  # fly back to the start when the task is exhausted
@@ -569,14 +572,16 @@ class Mission:
         ``max_accel_mps2`` along a straight line, or where that line leaves the free space
         (the task's ``free_distance``: the reference then brakes harder, from a lower start
         speed); None below ``moving_speed_mps``, when it is not moving the way it faces
-        (within 45 deg: the braking line is flown without turning, and a reference turning
-        on it would pivot from rest), or when less than ``min_braking_line_m`` is free."""
+        (``braking_max_yaw_offset_rad``: the reference's yaw follows the braking line, and a
+        turn larger than the short line can fly is a pivot from rest), or when less than
+        ``min_braking_line_m`` is free."""
         v = est.velocity[:2]
         speed = math.hypot(v[0], v[1])
         if speed < self.config.moving_speed_mps:
             return None
         yaw = _yaw_of(est.quaternion)
-        if (v[0] * math.cos(yaw) + v[1] * math.sin(yaw)) < speed * math.cos(math.pi / 4):
+        heading = math.atan2(v[1], v[0])
+        if abs(wrap_angle(heading - yaw)) > self.config.braking_max_yaw_offset_rad:
             return None
         p = est.position.copy()
         stop = speed / (2.0 * self.config.max_accel_mps2)  # [s]: v * stop is the distance
