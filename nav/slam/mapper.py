@@ -109,7 +109,7 @@ class MapperConfig:
     subcell_planes: bool = True  # [-] match the finest level point-to-plane (surface_planes)
     hit_depth_m: float = 0.0  # [m] a hit marks the cell this far behind the endpoint (below)
     # ... measured across the surface: along a beam that grazes it, 1 / sin(incidence) times
-    # farther (the surface's direction from the neighbouring hits), up to this factor
+    # farther (the surface's direction from the hits 3 beams either side), up to this factor
     hit_depth_max_factor: float = 3.0  # [-]
     plane_window: int = 3  # [cells] odd window over which endpoints fit a cell's wall line
     plane_max_flatness: float = 0.3  # [-] window eigenvalue ratio above it: not a line
