@@ -507,7 +507,8 @@ class Mission:
             return
         self.mode = Mode.FLY
         try:
-            path = self.task.next_path(self._cruise_point(self._path_start(est)), grid)
+            start, via = self._path_start(est)
+            path = self.task.next_path(self._cruise_point(start), grid)
         except MissionError as exc:
             self.failure = str(exc)
             self._hover(t, est, self.config.hover_s)
@@ -524,7 +525,7 @@ class Mission:
         if path.shape[1] == 2:
             path = np.column_stack([path, np.full(len(path), self._cruise_z)])
         path[np.isnan(path[:, 2]), 2] = self._cruise_z
-        self._follow(t, est, path)
+        self._follow(t, est, path, via)
 
     def _start_takeoff(self, t: float, est: StateEstimate) -> None:
         assert self.home is not None
@@ -554,7 +555,7 @@ class Mission:
 
     def _go_home(self, t: float, est: StateEstimate) -> None:
         assert self.home is not None
-        start = self._path_start(est)
+        start, via = self._path_start(est)
         path = np.vstack([self._cruise_point(start), self._cruise_point(self.home)])
         planner = getattr(self.task, "plan_home", None)
         if planner is not None:
@@ -564,7 +565,7 @@ class Mission:
                 self._hover_then_land(t, est, str(exc))
                 return
             path = np.column_stack([path[:, :2], np.full(len(path), self._cruise_z)])
-        self._follow(t, est, path)
+        self._follow(t, est, path, via)
         self._enter(Mode.RETURN_HOME, t)
 
     def _braking_point(self, est: StateEstimate) -> np.ndarray | None:
@@ -593,19 +594,21 @@ class Mission:
         p[:2] += v * stop
         return p
 
-    def _path_start(self, est: StateEstimate) -> np.ndarray:
-        """(3,) [m] where a new path starts: the braking point when the vehicle is moving
-        (a path that leaves at a sharp angle to the motion would otherwise start from rest
-        where the vehicle is, and the position loop brake it past the planned free space:
-        0.5 m at 1.4 m/s), else where it is."""
+    def _path_start(self, est: StateEstimate) -> tuple[np.ndarray, np.ndarray | None]:
+        """(where a new path starts (3,) [m], the braking point or None): the braking point
+        when the vehicle is moving (a path that leaves at a sharp angle to the motion would
+        otherwise start from rest where the vehicle is, and the position loop brake it past
+        the planned free space: 0.5 m at 1.4 m/s), else where it is."""
         via = self._braking_point(est)
-        return est.position if via is None else via
+        return (est.position if via is None else via), via
 
-    def _follow(self, t: float, est: StateEstimate, path: np.ndarray) -> None:
+    def _follow(
+        self, t: float, est: StateEstimate, path: np.ndarray, via: np.ndarray | None
+    ) -> None:
         """Fly ``path`` (n, 3) [m], planned from :meth:`_path_start`: from the estimate, at
-        its velocity, straight to the braking point (when moving), then the path."""
+        its velocity, straight to the braking point ``via`` (3,) [m] when there is one, then
+        the path."""
         cfg = self.config
-        via = self._braking_point(est)
         head = [est.position] if via is None else [est.position, self._cruise_point(via)]
         path = np.vstack([*head, path[1:]]) if len(path) > 1 else path
         self._reference = Reference(

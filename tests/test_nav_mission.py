@@ -84,25 +84,35 @@ def test_unreachable_goal_lands_with_the_reason():
     assert "not connected" in (m.failure or "")
 
 
-class _BlockedThenUnreachable:
-    """A path east that becomes blocked at ``t_block`` [s]; the next goal is unreachable."""
+class _EastUntilBlocked:
+    """A path east to ``east_x`` [m] that becomes blocked at ``t_block`` [s] of the shared
+    ``clock``; the next path is ``then(position)`` (which may raise). Records where and when
+    each path was asked for."""
 
-    def __init__(self, mission_clock: list[float], t_block: float) -> None:
-        self.clock, self.t_block, self.calls = mission_clock, t_block, 0
+    def __init__(self, clock: list[float], t_block: float, east_x: float, then) -> None:  # noqa: ANN001
+        self.clock, self.t_block, self.east_x, self.then = clock, t_block, east_x, then
+        self.starts: list[np.ndarray] = []
+        self.times: list[float] = []
 
     def next_path(self, position, grid):  # noqa: ANN001, ANN201
-        self.calls += 1
-        if self.calls > 1:
-            raise MissionError("goal (9.00, 9.00) is not connected to the start")
-        return np.array([position, [12.0, 2.0, 1.0]])
+        self.starts.append(np.array(position, float))
+        self.times.append(self.clock[0])
+        if len(self.starts) == 1:
+            return np.array([position, [self.east_x, 2.0, 1.0]])
+        self.t_block = np.inf
+        return self.then(position)
 
     def path_blocked(self, path, grid) -> bool:  # noqa: ANN001
         return self.clock[0] >= self.t_block
 
 
+def _unreachable(position):  # noqa: ANN001, ANN202
+    raise MissionError("goal (9.00, 9.00) is not connected to the start")
+
+
 def test_a_path_dropped_mid_flight_without_a_next_one_hovers_where_the_vehicle_is():
     clock = [0.0]
-    m = Mission(_BlockedThenUnreachable(clock, t_block=8.0), MissionConfig())
+    m = Mission(_EastUntilBlocked(clock, 8.0, 12.0, _unreachable), MissionConfig())
     pos, t = HOME.copy(), 0.0
     while m.mode != Mode.HOVER and t < 30.0:
         clock[0] = t
@@ -117,30 +127,12 @@ def test_a_path_dropped_mid_flight_without_a_next_one_hovers_where_the_vehicle_i
     assert "not connected" in (m.failure or "")
 
 
-class _EastThenNorth:
-    """A path east that becomes blocked at ``t_block`` [s]; the next one leaves north."""
-
-    def __init__(self, mission_clock: list[float], t_block: float) -> None:
-        self.clock, self.t_block, self.starts, self.times = mission_clock, t_block, [], []
-
-    def next_path(self, position, grid):  # noqa: ANN001, ANN201
-        self.starts.append(np.array(position, float))
-        self.times.append(self.clock[0])
-        if len(self.starts) == 1:
-            return np.array([position, [20.0, 2.0, 1.0]])
-        self.t_block = np.inf
-        return np.array([position, [position[0], 8.0, 1.0]])
-
-    def path_blocked(self, path, grid) -> bool:  # noqa: ANN001
-        return self.clock[0] >= self.t_block
-
-
 def test_a_path_replaced_in_flight_starts_where_the_vehicle_can_stop():
     # flying east at full speed when the path is blocked: the new path (north) is planned
     # from the braking point v^2 / (2 a) ahead, and the setpoint keeps its velocity
     cfg = MissionConfig()
     clock = [0.0]
-    task = _EastThenNorth(clock, t_block=12.0)
+    task = _EastUntilBlocked(clock, 12.0, 20.0, lambda p: np.array([p, [p[0], 8.0, 1.0]]))
     m = Mission(task, cfg)
     pos, vel, t = HOME.copy(), np.zeros(3), 0.0
     trace = []
