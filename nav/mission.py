@@ -64,8 +64,9 @@ class MissionConfig:
     # stop from below it overshoots a few centimetres (0.5 m/s: 6 cm)
     moving_speed_mps: float = 0.5
     min_braking_line_m: float = 0.05  # [m] a shorter braking line (free space ends) is none
-    # [rad] the braking line only when moving within this of the heading: the shortest line
-    # (0.125 m from 0.5 m/s, 0.5 s) turns 7 deg at 2 rad/s^2 (a pivot from rest otherwise)
+    # [rad] moving within this of the heading, the yaw turns along the braking line and the
+    # path may go on without a stop (the shortest line, 0.125 m from 0.5 m/s in 0.5 s, turns
+    # 7 deg at 2 rad/s^2); further off, the line is flown at the current yaw and ends at rest
     braking_max_yaw_offset_rad: float = math.radians(7.0)
     max_yaw_rate_radps: float = 1.0  # [rad/s]
     touchdown_height_m: float = 0.06  # [m] above the resting height: counts as landed
@@ -572,17 +573,11 @@ class Mission:
         """(3,) [m] where the vehicle comes to rest from its horizontal velocity at
         ``max_accel_mps2`` along a straight line, or where that line leaves the free space
         (the task's ``free_distance``: the reference then brakes harder, from a lower start
-        speed); None below ``moving_speed_mps``, when it is not moving the way it faces
-        (``braking_max_yaw_offset_rad``: the reference's yaw follows the braking line, and a
-        turn larger than the short line can fly is a pivot from rest), or when less than
-        ``min_braking_line_m`` is free."""
+        speed); None below ``moving_speed_mps`` or when less than ``min_braking_line_m`` is
+        free."""
         v = est.velocity[:2]
         speed = math.hypot(v[0], v[1])
         if speed < self.config.moving_speed_mps:
-            return None
-        yaw = _yaw_of(est.quaternion)
-        heading = math.atan2(v[1], v[0])
-        if abs(wrap_angle(heading - yaw)) > self.config.braking_max_yaw_offset_rad:
             return None
         p = est.position.copy()
         stop = speed / (2.0 * self.config.max_accel_mps2)  # [s]: v * stop is the distance
@@ -607,18 +602,26 @@ class Mission:
     ) -> None:
         """Fly ``path`` (n, 3) [m], planned from :meth:`_path_start`: from the estimate, at
         its velocity, straight to the braking point ``via`` (3,) [m] when there is one, then
-        the path."""
+        the path. Moving more than ``braking_max_yaw_offset_rad`` off the heading, the
+        braking line is flown at the current yaw and ends at rest (were the yaw to turn
+        along it, a turn larger than the short line can fly would be a pivot from rest
+        before it, and the vehicle's speed across the path would be lost to the position
+        loop: 0.6 m/s into a corridor wall)."""
         cfg = self.config
         head = [est.position] if via is None else [est.position, self._cruise_point(via)]
         path = np.vstack([*head, path[1:]]) if len(path) > 1 else path
+        yaw = _yaw_of(est.quaternion)
+        v = est.velocity
+        off = abs(wrap_angle(math.atan2(v[1], v[0]) - yaw))
         self._reference = Reference(
             path,
             start_time_s=t,
-            start_yaw_rad=_yaw_of(est.quaternion),
+            start_yaw_rad=yaw,
             max_speed_mps=cfg.max_speed_mps,
             max_accel_mps2=cfg.max_accel_mps2,
             max_yaw_rate_radps=cfg.max_yaw_rate_radps,
-            start_velocity=est.velocity,
+            start_velocity=v,
+            hold_first_yaw=via is not None and off > cfg.braking_max_yaw_offset_rad,
         )
 
     def _hover(self, t: float, est: StateEstimate, duration_s: float) -> None:

@@ -21,7 +21,9 @@ taut path's vertices sit on inflated obstacle corners) and ``T`` within half of 
 segment. The arc speed is ``c = min(v_max, sqrt(a_max R), yaw_rate_max R)``: the centripetal
 acceleration stays within ``a_max`` and the heading, which follows the tangent, turns at
 ``c / R <= yaw_rate_max``. Corners sharper than ``max_blend_angle_rad``, corners next to a
-climbing segment, and U-turns become stop + pivot.
+climbing segment, and U-turns become stop + pivot. A replan in flight may ask for its first
+segment, the braking line along the current motion, to be flown at the current yaw and to
+end at rest (``hold_first_yaw``): the vehicle then brakes straight, whichever way it faces.
 
 Speeds at the piece junctions come from the usual forward/backward pass: start at the
 current speed along the first segment (``start_velocity``; rest by default, so a replan in
@@ -205,6 +207,11 @@ class Reference:
         first line (yaw-rate trapezoid, no stop) up to this angle and as far as the line's
         duration allows; the rest is a pivot before it, which needs the first line to start
         at rest. 0: always pivot first [rad].
+    hold_first_yaw
+        Fly the first segment at ``start_yaw_rad`` and come to rest at its end: a braking
+        line along the current motion when the vehicle does not face it. The turn to the
+        next heading is flown after the stop like any turn after a stop. Needs
+        ``start_yaw_rad``.
     """
 
     def __init__(
@@ -221,6 +228,7 @@ class Reference:
         max_blend_angle_rad: float = 0.8 * math.pi,
         start_velocity: np.ndarray | None = None,
         max_flying_turn_rad: float = 2.0 * math.pi / 3.0,
+        hold_first_yaw: bool = False,
     ) -> None:
         path = np.asarray(path, dtype=float)
         if path.ndim != 2 or path.shape[1] not in (2, 3) or path.shape[0] < 1:
@@ -236,6 +244,8 @@ class Reference:
         ):
             if not val > 0:
                 raise ValueError(f"{name} must be > 0, got {val}")
+        if hold_first_yaw and start_yaw_rad is None:
+            raise ValueError("hold_first_yaw needs start_yaw_rad")
         if path.shape[1] == 2:
             path = np.column_stack([path, np.full(path.shape[0], float(altitude_m))])
         keep = np.concatenate([[True], np.linalg.norm(np.diff(path, axis=0), axis=1) > 1e-6])
@@ -252,6 +262,7 @@ class Reference:
         if v0.shape != (3,) or not np.all(np.isfinite(v0)):
             raise ValueError(f"start_velocity must be a finite (3,) vector, got {v0!r}")
         self.start_velocity = v0  # (3,) [m/s]
+        self.hold_first_yaw = bool(hold_first_yaw)
         self._pieces: list[_Line | _Arc | _Pivot] = []
         self._build(start_yaw_rad)
         self._starts = [0.0]
@@ -276,13 +287,15 @@ class Reference:
             math.atan2(seg[k, 1], seg[k, 0]) if horiz[k] > 1e-6 * seg_len[k] else None
             for k in range(m - 1)
         ]
+        if self.hold_first_yaw:  # flown at the start yaw (as a vertical segment is)
+            heading[0] = None
         # vertex decisions: trim[k] = (trim at start of segment k, trim at end of segment k)
         trim_start = np.zeros(m - 1)
         trim_end = np.zeros(m - 1)
         node_kind: list[str] = ["stop"] * m  # per vertex: stop | straight | arc
         node_vmax = np.zeros(m)
         arcs: dict[int, tuple[float, float, float]] = {}  # vertex -> (R, phi, sign)
-        for i in range(1, m - 1):
+        for i in range(2 if self.hold_first_yaw else 1, m - 1):  # a held line ends at rest
             d1, d2 = dirs[i - 1], dirs[i]
             cosphi = float(np.clip(d1 @ d2, -1.0, 1.0))
             phi = math.acos(cosphi)

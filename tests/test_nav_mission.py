@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -127,24 +129,28 @@ def test_a_path_dropped_mid_flight_without_a_next_one_hovers_where_the_vehicle_i
     assert "not connected" in (m.failure or "")
 
 
-def test_a_path_replaced_in_flight_starts_where_the_vehicle_can_stop():
+@pytest.mark.parametrize("yaw_deg", [0.0, 40.0])
+def test_a_path_replaced_in_flight_starts_where_the_vehicle_can_stop(yaw_deg):
     # flying east at full speed when the path is blocked: the new path (north) is planned
-    # from the braking point v^2 / (2 a) ahead, and the setpoint keeps its velocity
+    # from the braking point v^2 / (2 a) ahead, and the setpoint keeps its velocity. Facing
+    # 40 deg off the motion, the braking line is flown at that yaw and ends at rest.
     cfg = MissionConfig()
     clock = [0.0]
     task = _EastUntilBlocked(clock, 12.0, 20.0, lambda p: np.array([p, [p[0], 8.0, 1.0]]))
     m = Mission(task, cfg)
     pos, vel, t = HOME.copy(), np.zeros(3), 0.0
+    yaw = math.radians(yaw_deg)
+    q = np.array([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)])
     trace = []
     while t < 20.0:
         clock[0] = t
-        est = StateEstimate(t, pos.copy(), vel.copy(), np.array([0, 0, 0, 1.0]), np.zeros(3))
+        est = StateEstimate(t, pos.copy(), vel.copy(), q, np.zeros(3))
         sp = m.update(t, est).setpoint
-        trace.append((t, sp.position.copy(), sp.velocity.copy()))
+        trace.append((t, sp.position.copy(), sp.velocity.copy(), sp.yaw))
         pos, vel = sp.position.copy(), sp.velocity.copy()
         t += 0.01
     assert len(task.starts) >= 2
-    i = next(k for k, (tk, _, _) in enumerate(trace) if tk >= task.times[1])  # the replan
+    i = next(k for k, tr in enumerate(trace) if tr[0] >= task.times[1])  # the replan
     p_block, v_block = trace[i - 1][1], trace[i - 1][2]
     assert v_block[0] == pytest.approx(cfg.max_speed_mps, abs=1e-6)  # cruising east
     stop = cfg.max_speed_mps**2 / (2.0 * cfg.max_accel_mps2)
@@ -152,9 +158,14 @@ def test_a_path_replaced_in_flight_starts_where_the_vehicle_can_stop():
     # no velocity step at the replan (1 m/s before: the new path left from rest), but for
     # the corner blend at the braking point, which shortens the braking line by its trim
     assert np.linalg.norm(trace[i][2] - v_block) < 0.2
-    x_after = max(p[0] for _, p, _ in trace[i:])
+    x_after = max(tr[1][0] for tr in trace[i:])
     assert x_after == pytest.approx(p_block[0] + stop, abs=0.03)  # braked along the motion
     assert trace[-1][1][1] > 4.0  # and then flew north
+    if yaw > cfg.braking_max_yaw_offset_rad:
+        line = [tr for tr in trace[i:] if tr[1][0] < p_block[0] + stop - 1e-3]
+        assert line and all(tr[3] == pytest.approx(yaw) for tr in line)  # yaw held
+        k = next(k for k, tr in enumerate(trace) if tr[1][0] >= p_block[0] + stop - 1e-6)
+        assert np.linalg.norm(trace[k][2]) < 0.05  # at rest at the braking point
 
 
 def test_manual_sticks_move_the_hold_point_and_release_hovers():

@@ -142,6 +142,31 @@ def test_start_velocity_is_continued() -> None:
         Reference(line, start_velocity=np.array([1.0, 0.0]))
 
 
+def test_a_held_first_line_keeps_the_yaw_and_ends_at_rest() -> None:
+    # moving east at 1 m/s facing 60 deg off: brake 0.5 m east at that yaw, then go north
+    path = np.array([[0.0, 0.0], [0.5, 0.0], [0.5, 3.0]])
+    yaw0 = math.radians(60.0)
+    v0 = np.array([1.0, 0.0, 0.0])
+    ref = Reference(path, start_yaw_rad=yaw0, start_velocity=v0, hold_first_yaw=True)
+    s = sampled(ref)
+    np.testing.assert_allclose(ref.sample(0.0).velocity, v0, atol=1e-12)  # no step
+    on_line = (s["t"] >= 0.0) & (s["position"][:, 1] < 1e-9)
+    np.testing.assert_allclose(s["yaw"][on_line], yaw0)  # held while braking
+    np.testing.assert_allclose(s["yaw_rate"][on_line], 0.0, atol=1e-9)
+    assert s["position"][:, 0].max() == pytest.approx(0.5)  # no overshoot of the corner
+    t_stop = 0.5 * 2.0 / 1.0  # [s] 1 m/s at 1 m/s^2 over 0.5 m: v^2 / (2 a) exactly
+    np.testing.assert_allclose(ref.sample(t_stop).velocity, 0.0, atol=1e-9)
+    assert s["yaw"][-1] == pytest.approx(math.pi / 2)  # then faces north
+    assert np.linalg.norm(s["acceleration"], axis=1).max() <= 1.0 + 1e-9
+    assert np.abs(s["yaw_rate"]).max() <= 1.0 + 1e-9
+    # without the hold the yaw turns along the short line and the 60 deg it cannot fly
+    # there is a pivot from rest: the speed steps from 1 m/s to 0
+    free = Reference(path, start_yaw_rad=yaw0, start_velocity=v0)
+    np.testing.assert_array_equal(free.sample(0.0).velocity, 0.0)
+    with pytest.raises(ValueError, match="hold_first_yaw"):
+        Reference(path, start_velocity=v0, hold_first_yaw=True)
+
+
 def test_corners_stay_within_the_allowed_deviation(ref: Reference, samples) -> None:
     # distance of every sample to the polyline <= corner_deviation_m
     p = samples["position"][:, :2]
