@@ -27,6 +27,7 @@ from typing import Protocol
 import numpy as np
 
 from maps.grid import OccupancyGrid
+from nav.angles import wrap_angle
 from nav.ekf import ErrorStateEkf
 from nav.ekf_models import euler_from_matrix, quat_to_matrix
 from nav.msgs import (
@@ -197,6 +198,14 @@ class SlamLocalizer:
         # explore had not reached 300 simulated s after 45 min of CPU)
         self.map_insert_period_s = 0.1  # [s]
         self._inserted_stamp = -math.inf
+        # after a pose-graph optimization the global map is rebuilt only when one of its scans
+        # moved farther than this: its position change plus the range limit times its turn
+        # (the farthest endpoint's shift; half a cell). In a whole office explore half of the
+        # optimizations moved every scan by less, and the rebuilds took a quarter of the time
+        self.map_rebuild_tolerance_m = 0.5 * resolution_m  # [m]
+        self.max_range_m = max_range_m  # [m]
+        self._map_scans: list[int] = []  # indices of the scans in the global map ...
+        self._map_poses: list[np.ndarray] = []  # ... and the (3,) poses they went in at
         # the compass's own heading as a prior on each pose-graph node, with this std per
         # node (None: off, the default). Measured over 20 warehouse explores (docs/slam.md):
         # at 0.03 rad the median ATE fell from 28 to 17 cm and the heading error from 1.1 to
@@ -227,11 +236,12 @@ class SlamLocalizer:
             heading = (latest[1], std)
         pose = self.slam.add_scan(stamp, points_xy, kinds, odom, heading)
         self._stamp = stamp
-        if self.slam.n_optimizations != self._optimizations:
-            self._rebuild_map()  # loop closed
-        elif scan_due(stamp, self._inserted_stamp, self.map_insert_period_s):
+        rebuilt = self.slam.n_optimizations != self._optimizations and self._rebuild_map()
+        if not rebuilt and scan_due(stamp, self._inserted_stamp, self.map_insert_period_s):
             self.mapper.update_kinds(pose, points_xy, kinds)
             self._inserted_stamp = stamp
+            self._map_scans.append(len(self.slam.scans) - 1)
+            self._map_poses.append(np.array(pose, dtype=float))
         match = self.slam.last_match
         if match is None:
             return None
@@ -264,11 +274,24 @@ class SlamLocalizer:
             self.slam.optimize()
             self._rebuild_map()
 
-    def _rebuild_map(self) -> None:
-        """The global map rebuilt from the pose graph's latest optimization."""
+    def _rebuild_map(self) -> bool:
+        """The global map rebuilt from the pose graph's latest optimization, when that moved
+        one of its scans by more than ``map_rebuild_tolerance_m``; True if rebuilt."""
         self._optimizations = self.slam.n_optimizations
-        self.mapper = self.slam.build_map(self.slam.poses(), min_period_s=self.map_insert_period_s)
+        poses = self.slam.poses()
+        if self._map_scans:
+            old = np.array(self._map_poses)
+            new = poses[self._map_scans]
+            turn = np.abs(wrap_angle(new[:, 2] - old[:, 2]))
+            shift = np.hypot(*(new[:, :2] - old[:, :2]).T) + self.max_range_m * turn
+            if shift.max() <= self.map_rebuild_tolerance_m:
+                return False
+        self.mapper = self.slam.build_map(poses, min_period_s=self.map_insert_period_s)
+        self._map_scans = self.slam.map_scans(self.map_insert_period_s)
+        self._map_poses = list(poses[self._map_scans])
+        self._inserted_stamp = self.slam.stamps[self._map_scans[-1]]
         self._grid = None
+        return True
 
 
 class Navigator:

@@ -220,6 +220,32 @@ def test_slam_localizer_puts_compass_headings_on_its_nodes() -> None:
     assert off.slam.graph.headings == []
 
 
+def test_the_global_map_is_rebuilt_only_when_an_optimization_moves_its_scans() -> None:
+    from nav.navigator import SlamLocalizer
+
+    loc = SlamLocalizer(np.array([0.0, 0.0, 0.0]), max_range_m=5.6)
+    xs = np.concatenate([np.arange(0.0, 1.5, 0.35), np.arange(1.4, -1.5, -0.35)])
+    for k, x in enumerate(xs):
+        loc.localize(*_box_scan(float(x)), np.array([x, 0.0, 0.0]), 0.1 * k)
+    mapper, n = loc.mapper, loc.mapper.n_updates
+    loc.slam.optimize()  # nothing to correct: the scans stay where the map has them
+    loc.localize(*_box_scan(-1.4), np.array([-1.4, 0.0, 0.0]), 0.1 * len(xs))
+    assert loc.mapper is mapper and mapper.n_updates == n + 1  # not rebuilt, scan inserted
+    # a compass 0.3 rad off turns the nodes by some 0.05 rad (see the test above): at 5.6 m
+    # more than half a cell, so the map is rebuilt from the optimized poses
+    loc.heading_std = 0.01  # [rad]
+    loc.slam.config.optimize_every_headings = 5
+    for k, x in enumerate(xs):
+        loc.add_heading(0.1 * (k + 20), 0.3)
+        loc.localize(*_box_scan(float(x)), np.array([x, 0.0, 0.0]), 0.1 * (k + 20))
+    assert loc.slam.n_optimizations >= 3 and loc.mapper is not mapper
+    poses = loc.slam.poses()
+    held = np.array(loc._map_poses)
+    assert np.abs(poses[:, 2]).max() > 0.025 / 5.6  # turned by more than the tolerance
+    assert len(held) == len(loc.slam.scans)  # every scan in the map once (10 Hz, 0.1 s)
+    np.testing.assert_allclose(held[:-2, 2], poses[:-2, 2], atol=0.025 / 5.6)
+
+
 def test_a_scan_with_no_wall_return_keeps_the_prior_pose() -> None:
     from nav.navigator import SlamLocalizer
 

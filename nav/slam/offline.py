@@ -454,19 +454,29 @@ class SubmapSlam:
         min_period_s: float = 0.0,  # [s] skip scans closer than this to the last inserted
     ):
         """A LogOddsMapper with the scans inserted at ``poses`` (S, 3): every scan, or one
-        every ``min_period_s`` of scan time."""
+        every ``min_period_s`` of scan time (:meth:`map_scans`)."""
         r = self.config.mapper.grow_chunk_m  # [m] margin; the grid grows to the scans
         lo = poses[:, :2].min(axis=0) - r
         hi = poses[:, :2].max(axis=0) + r
         mapper = self.map_mapper((lo[0], lo[1]), (hi[0] - lo[0], hi[1] - lo[1]))
-        last = -math.inf
+        chosen = set(self.map_scans(min_period_s))
         for k, (pts, kinds) in enumerate(self.scans):
-            if scan_due(self.stamps[k], last, min_period_s):
+            if k in chosen:
                 mapper.update_kinds(poses[k], pts, kinds)
-                last = self.stamps[k]
             if progress is not None:
                 progress(k)
         return mapper
+
+    def map_scans(self, min_period_s: float = 0.0) -> list[int]:
+        """Indices of the scans a map takes at one scan per ``min_period_s`` [s] of scan time
+        at most (all of them at 0)."""
+        out: list[int] = []
+        last = -math.inf
+        for k, stamp in enumerate(self.stamps):
+            if scan_due(stamp, last, min_period_s):
+                out.append(k)
+                last = stamp
+        return out
 
 
 def scan_due(stamp: float, last: float, period_s: float) -> bool:
