@@ -151,7 +151,8 @@ class SlamLocalizer:
     previous scan as its odometry prior; the SLAM's pose (in the map frame anchored at the
     start pose) and the front-end match's covariance are the measurement. The map the
     flight software plans on is a global log-odds grid with every scan inserted at its SLAM
-    pose, rebuilt from the optimized poses after each pose-graph optimization, and exported
+    pose, rebuilt from the optimized poses after each pose-graph optimization that moves one
+    of its scans by more than ``map_rebuild_tolerance_m`` (half a cell), and exported
     at most every ``map_period_s`` of scan time (planning on a map 1 s old is fine; exporting
     it every scan would cost more than the matching).
     """

@@ -43,7 +43,7 @@ BENCHMARKS: dict[str, tuple[Callable[[], float], str]] = {
     "raycast_rays_per_s": (_raycast, "URG-04LX scans, random free poses, shipped floorplan"),
     "scan_match_scans_per_s": (_scan_match, "683-beam scans, matcher alone"),
     "plan_ms": (_plan, "OMPL plan across a shipped floorplan"),
-    "mission_realtime_factor": (_mission, "explore mission, simulated s per wall s"),
+    "mission_realtime_factor": (_mission, "whole office explore mission, simulated s per wall s"),
 }
 
 

@@ -170,9 +170,11 @@ def execute(
     return 0
 
 
-def measure_mission_realtime_factor(map_name: str = "office", sim_s: float = 60.0) -> float:
-    """Simulated seconds per wall second of an explore mission (physics, sensors, EKF, SLAM,
-    planning, control; headless), over the first ``sim_s`` [s] on a shipped floorplan."""
+def measure_mission_realtime_factor(map_name: str = "office", max_sim_s: float = 900.0) -> float:
+    """Simulated seconds per wall second of a whole explore mission (physics, sensors, EKF,
+    SLAM, planning, control; headless) on a shipped floorplan: take-off, explore until no
+    frontier is left, fly home and land, or ``max_sim_s`` [s]. The whole mission, because its
+    cost grows with the map (the office's first 60 s ran 2x faster than the whole of it)."""
     import time
 
     from sim.eval import default_start
@@ -180,9 +182,10 @@ def measure_mission_realtime_factor(map_name: str = "office", sim_s: float = 60.
     map_file = read_map(resolve_map(map_name))
     start = default_start(map_file)
     cfg = load_config(None, {"localization": "slam"})
+    configure_explore(cfg, None)
     sim = build_simulation(map_file, start, explore_task(), cfg)
     wall0 = time.perf_counter()
-    sim.run(sim_s)
+    sim.run(max_sim_s)
     return sim.time_s / (time.perf_counter() - wall0)
 
 
