@@ -86,3 +86,24 @@ def test_reachable_area_is_what_the_vehicle_body_reaches() -> None:
     # the room itself is reached up to its walls, corners aside (disc sweep: 4 (1 - pi/4) r^2)
     corners = 4 * (1 - np.pi / 4) * 0.25**2 / 0.05**2
     assert body.n_reachable == pytest.approx(68 * 38 - corners, abs=12)
+
+
+def test_an_even_hit_weight_keeps_walls_thin_under_pose_noise(office_scans) -> None:
+    # the same scans at poses off by 3 cm (per scan, per axis): a wall's hits spread over
+    # two or three cells. At 0.85 per hit against 0.4 per miss a cell becomes a wall where a
+    # third of the scans put a hit, at 0.4 where half do (measured: 0.946, 0.975)
+    from nav.slam.offline import SlamConfig, SubmapSlam
+
+    scorer, scans = office_scans
+    err = np.random.default_rng(1).normal(0.0, 0.03, (len(scans), 2))
+    quality = {}
+    for hit in (0.85, 0.4):
+        slam = SubmapSlam(SlamConfig(map_log_odds_hit=hit), np.zeros(3))
+        m = slam.map_mapper((-1, -1), (25, 20))
+        assert m.config.log_odds_hit == hit and m.config.hit_depth_m == 0.025
+        for k, (pose, pts, none) in enumerate(scans):
+            m.update(pose + [err[k, 0], err[k, 1], 0.0], pts, no_return_mask=none)
+        quality[hit] = scorer.score(m.to_grid())
+    assert 0.93 < quality[0.85].coverage < 0.96
+    assert quality[0.4].coverage > quality[0.85].coverage + 0.02
+    assert all(q.map_precision > 0.99 and q.map_recall > 0.99 for q in quality.values())

@@ -81,6 +81,12 @@ class SlamConfig:
     # ... or after this many new nodes with a heading prior (``add_scan(..., heading=)``, a
     # compass): the priors pull the graph's heading drift back between loop closures
     optimize_every_headings: int = 30  # [-]
+    # [-] log-odds a hit adds in the output map (planned on and written out; the matching
+    # maps keep ``mapper.log_odds_hit``). At 0.4, as large as a miss, a cell is a wall where
+    # more than half of the scans that see it put one: 20 whole office explores gave coverage
+    # 0.949 (0.945 at 0.85) and precision 0.998 (0.995), but one of 20 warehouse explores
+    # collided after a SLAM failure (none at 0.85), so the default stays (docs/slam.md)
+    map_log_odds_hit: float = 0.85
     loss: str = "soft_l1"  # robust loss of the pose graph
     loss_scale: float = 3.0  # [-] f_scale in whitened units
     mapper: MapperConfig = field(default_factory=MapperConfig)
@@ -444,7 +450,12 @@ class SubmapSlam:
         against), and each hit marks the cell half a cell behind its endpoint, so a wall's
         surface cell, not the free cell in front of it, gets the hits scattered around it."""
         res = self.config.mapper.resolution_m
-        cfg = dataclasses.replace(self.config.mapper, subcell_planes=False, hit_depth_m=0.5 * res)
+        cfg = dataclasses.replace(
+            self.config.mapper,
+            subcell_planes=False,
+            hit_depth_m=0.5 * res,
+            log_odds_hit=self.config.map_log_odds_hit,
+        )
         return LogOddsMapper(cfg, origin_xy, size_m)
 
     def build_map(
