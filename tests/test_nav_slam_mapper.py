@@ -243,7 +243,9 @@ def test_the_global_map_is_rebuilt_only_when_an_optimization_moves_its_scans() -
     held = np.array(loc._map_poses)
     assert np.abs(poses[:, 2]).max() > 0.025 / 5.6  # turned by more than the tolerance
     assert len(held) == len(loc.slam.scans)  # every scan in the map once (10 Hz, 0.1 s)
-    np.testing.assert_allclose(held[:-2, 2], poses[:-2, 2], atol=0.025 / 5.6)
+    # every scan is in the map within the tolerance of its optimized pose
+    shift = np.hypot(*(held[:, :2] - poses[:, :2]).T) + 5.6 * np.abs(held[:, 2] - poses[:, 2])
+    assert shift.max() <= loc.map_rebuild_tolerance_m + 1e-9
 
 
 def test_a_scan_with_no_wall_return_keeps_the_prior_pose() -> None:
