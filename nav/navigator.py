@@ -203,8 +203,7 @@ class SlamLocalizer:
         # moved farther than this: its position change plus the range limit times its turn
         # (the farthest endpoint's shift; half a cell). In a whole office explore half of the
         # optimizations moved every scan by less, and the rebuilds took a quarter of the time
-        self.map_rebuild_tolerance_m = 0.5 * resolution_m  # [m]
-        self.max_range_m = max_range_m  # [m]
+        self.map_rebuild_tolerance_m = 0.5 * cfg.resolution_m  # [m]
         self._map_scans: list[int] = []  # indices of the scans in the global map ...
         self._map_poses: list[np.ndarray] = []  # ... and the (3,) poses they went in at
         # the compass's own heading as a prior on each pose-graph node, with this std per
@@ -284,11 +283,11 @@ class SlamLocalizer:
             old = np.array(self._map_poses)
             new = poses[self._map_scans]
             turn = np.abs(wrap_angle(new[:, 2] - old[:, 2]))
-            shift = np.hypot(*(new[:, :2] - old[:, :2]).T) + self.max_range_m * turn
+            shift = np.hypot(*(new[:, :2] - old[:, :2]).T) + self.slam.config.max_range_m * turn
             if shift.max() <= self.map_rebuild_tolerance_m:
                 return False
-        self.mapper = self.slam.build_map(poses, min_period_s=self.map_insert_period_s)
         self._map_scans = self.slam.map_scans(self.map_insert_period_s)
+        self.mapper = self.slam.build_map(poses, scans=self._map_scans)
         self._map_poses = list(poses[self._map_scans])
         self._inserted_stamp = self.slam.stamps[self._map_scans[-1]]
         self._grid = None
