@@ -5,6 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from nav.slam.carmen import CarmenLog
+from nav.slam.matcher import raycast_occupied, synthetic_room
+from nav.slam.offline import SlamConfig, SubmapSlam, scan_points
 from nav.slam.posegraph import PoseGraph, compose, relative_pose
 
 
@@ -99,3 +102,27 @@ def test_heading_priors_take_out_a_heading_drift() -> None:
     fun, jac = g.problem()  # the heading rows' Jacobian, against finite differences
     v = np.array(g.poses)[1:].ravel()
     assert np.allclose(jac(v).toarray(), _numeric_jacobian(fun, v), atol=1e-5)
+
+
+def test_loop_closures_are_applied_in_batches_while_mapping() -> None:
+    """Three laps of an ellipse in the synthetic room, with exact odometry: the revisits close
+    loops, and the graph is optimized after every ``optimize_every_loops`` of them (a search
+    may add two at once), not only when mapping ends."""
+    res = 0.05
+    occ, org = synthetic_room(res)
+    rng = np.random.default_rng(3)
+    angles = CarmenLog.beam_angles(181)
+    t = np.linspace(0.0, 6.0 * np.pi, 300)
+    poses = np.stack([2.0 + np.cos(t), 4.0 + 2.5 * np.sin(t), np.zeros_like(t)], axis=1)
+    poses[:, 2] = np.arctan2(np.gradient(poses[:, 1]), np.gradient(poses[:, 0]))
+    cfg = SlamConfig(max_range_m=8.0, match_max_range_m=8.0, scans_per_submap=15)
+    slam = SubmapSlam(cfg, poses[0])
+    for k, p in enumerate(poses):
+        r = raycast_occupied(occ, res, org, p, angles, 8.0)
+        r = np.where(np.isfinite(r), r + rng.normal(0, 0.005, r.shape), np.nan)
+        pts, kinds = scan_points(r, angles, cfg.min_range_m, cfg.max_range_m)
+        odom = None if k == 0 else relative_pose(poses[k - 1], p)
+        slam.add_scan(0.1 * k, pts, kinds, odom)
+    every = cfg.optimize_every_loops
+    assert slam.n_loops >= 4 * every
+    assert slam.n_loops // (every + 1) <= slam.n_optimizations <= slam.n_loops // every

@@ -77,7 +77,12 @@ class SlamConfig:
     loop_gate_rel: float = 0.01  # [-] estimate plus this fraction of the path since the submap
     loop_gate_rad: float = 0.02  # [rad] and turn it this much plus ...
     loop_gate_rad_per_m: float = 0.0005  # [rad/m] ... this per metre of path (0: no gate)
-    optimize_every_loops: int = 30  # [-] optimize after this many new loop edges
+    # [-] optimize after this many new loop edges. In flight the estimate and the planned-on
+    # map take a loop's correction only then: at 8 instead of 30, 20 warehouse explores of
+    # 60 s gave median ATE 17.7 cm (21.2) and P/R 0.76 / 0.82 (0.72 / 0.72), no collision,
+    # the corridor unchanged; 20 whole office explores gave ATE 3.8 cm (4.8), coverage 0.943
+    # (0.943), precision 0.998 (0.995), no collision (docs/slam.md, "Session 8")
+    optimize_every_loops: int = 8
     # ... or after this many new nodes with a heading prior (``add_scan(..., heading=)``, a
     # compass): the priors pull the graph's heading drift back between loop closures
     optimize_every_headings: int = 30  # [-]
