@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -463,26 +462,16 @@ class SubmapSlam:
         )
         return LogOddsMapper(cfg, origin_xy, size_m)
 
-    def build_map(
-        self,
-        poses: np.ndarray,
-        progress: Callable[[int], None] | None = None,
-        min_period_s: float = 0.0,  # [s] skip scans closer than this to the last inserted
-        scans: list[int] | None = None,
-    ):
-        """A LogOddsMapper with the scans inserted at ``poses`` (S, 3): every scan, or one
-        every ``min_period_s`` of scan time, or those of index ``scans`` (from
-        :meth:`map_scans`)."""
+    def build_map(self, poses: np.ndarray, scans: list[int] | None = None):
+        """A LogOddsMapper with the scans inserted at ``poses`` (S, 3): every scan, or those
+        of ascending index ``scans`` (e.g. from :meth:`map_scans`)."""
         r = self.config.mapper.grow_chunk_m  # [m] margin; the grid grows to the scans
         lo = poses[:, :2].min(axis=0) - r
         hi = poses[:, :2].max(axis=0) + r
         mapper = self.map_mapper((lo[0], lo[1]), (hi[0] - lo[0], hi[1] - lo[1]))
-        chosen = set(self.map_scans(min_period_s) if scans is None else scans)
-        for k, (pts, kinds) in enumerate(self.scans):
-            if k in chosen:
-                mapper.update_kinds(poses[k], pts, kinds)
-            if progress is not None:
-                progress(k)
+        for k in range(len(self.scans)) if scans is None else scans:
+            pts, kinds = self.scans[k]
+            mapper.update_kinds(poses[k], pts, kinds)
         return mapper
 
     def map_scans(self, min_period_s: float = 0.0) -> list[int]:
