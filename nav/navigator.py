@@ -27,7 +27,7 @@ from typing import Protocol
 import numpy as np
 
 from maps.grid import OccupancyGrid
-from nav.angles import wrap_angle
+from nav.angles import wrap_angle, yaw_from_quaternion
 from nav.ekf import ErrorStateEkf
 from nav.ekf_models import euler_from_matrix, quat_to_matrix
 from nav.msgs import (
@@ -41,7 +41,7 @@ from nav.msgs import (
 from nav.slam.mapper import WALL, project_scan
 from nav.slam.matcher import DistanceMap, ScanMatch, ScanMatcher
 from nav.slam.offline import SlamConfig, SubmapSlam, scan_due
-from nav.slam.posegraph import relative_pose
+from nav.slam.posegraph import compose, relative_pose
 
 
 @dataclass(frozen=True)
@@ -61,10 +61,17 @@ class Localizer(Protocol):
     """Scan-to-map localization strategy."""
 
     def localize(
-        self, points_xy: np.ndarray, kinds: np.ndarray, prior: np.ndarray, stamp: float
+        self,
+        points_xy: np.ndarray,
+        kinds: np.ndarray,
+        prior: np.ndarray,
+        stamp: float,
+        motion: np.ndarray | None = None,
     ) -> ScanMatch | None:
         """Match the scan's points (n, 2) in the body's level frame [m] with beam kinds (n,),
-        seeded by ``prior`` (3,) (the EKF pose at ``stamp`` [s]); None when it fails."""
+        seeded by ``prior`` (3,) (the EKF pose at ``stamp`` [s]); ``motion`` (3,) is the
+        filter's motion since the previous scan, in that scan's body frame, without the
+        corrections of pose measurements (None: the first scan). None when it fails."""
         ...
 
     @property
@@ -108,9 +115,15 @@ class MapLocalizer:
         self.matcher.set_target(signed_surface_distance(grid))
 
     def localize(
-        self, points_xy: np.ndarray, kinds: np.ndarray, prior: np.ndarray, stamp: float = 0.0
+        self,
+        points_xy: np.ndarray,
+        kinds: np.ndarray,
+        prior: np.ndarray,
+        stamp: float = 0.0,
+        motion: np.ndarray | None = None,
     ) -> ScanMatch | None:
-        """Match the WALL beams against the floorplan.
+        """Match the WALL beams against the floorplan (seeded by ``prior``; ``motion`` is
+        not used).
 
         A match that fits the walls (``min_inlier_fraction`` of its points within 0.1 m of a
         wall) is used even when it is degenerate along one direction, as in a long aisle: its
@@ -147,8 +160,9 @@ def signed_surface_distance(grid: OccupancyGrid, max_distance_m: float = 1.0) ->
 class SlamLocalizer:
     """Localization and mapping from an empty map: submap SLAM with loop closure.
 
-    Each scan goes to :class:`nav.slam.offline.SubmapSlam` with the EKF's motion since the
-    previous scan as its odometry prior; the SLAM's pose (in the map frame anchored at the
+    Each scan goes to :class:`nav.slam.offline.SubmapSlam` with the EKF's own motion since
+    the previous scan (``motion``, without the corrections the SLAM's poses made) as its
+    odometry prior; the SLAM's pose (in the map frame anchored at the
     start pose) and the front-end match's covariance are the measurement. The map the
     flight software plans on is a global log-odds grid with every scan inserted at its SLAM
     pose, rebuilt from the optimized poses after each pose-graph optimization that moves one
@@ -174,13 +188,17 @@ class SlamLocalizer:
         # submaps of 2 x 6 s of scans: each switch to a younger submap adds a random step to
         # the front end's drift; with 2 x 4 s the office loop's front end drifted 19.6 cm /
         # 16.5 mrad, with 2 x 6 s 5.3 cm / 7.8 mrad (docs/slam.md)
-        # the EKF's motion between two scans (the odometry of the front end) is off by 2-3 mm
-        # and 0.3-1.6 mrad at 10 Hz (measured in the warehouse explore): the match's prior
+        # the filter's own motion between two scans (the odometry of the front end, without
+        # the corrections of the scan poses: Navigator._fuse_pose) is off by 2.4 mm and 0.13
+        # mrad RMS at 10 Hz (warehouse explore, seed 5): the match's prior. At 0.3 mrad
+        # instead of 3 the gyro holds the heading from scan to scan against the range noise;
+        # 20 warehouse explores: median ATE 17.7 -> 12.4 cm, heading 0.76 -> 0.43 deg
+        # (docs/slam.md, "Session 9")
         cfg = config or SlamConfig(resolution_m=resolution_m, max_range_m=max_range_m,
                                    match_max_range_m=max_range_m,
                                    refresh_every=max(1, round(0.2 * scan_rate_hz)),
                                    scans_per_submap=max(1, round(6.0 * scan_rate_hz)),
-                                   odometry_std_m=0.005, odometry_std_rad=0.003)  # fmt: skip
+                                   odometry_std_m=0.005, odometry_std_rad=0.0003)  # fmt: skip
         self.start_pose = np.asarray(start_pose, dtype=float)
         self.slam = SubmapSlam(cfg, self.start_pose)
         x0, y0 = self.start_pose[:2]
@@ -188,7 +206,6 @@ class SlamLocalizer:
         self.map_period_s = map_period_s
         self.map_error_std = np.asarray(map_error_std, dtype=float)  # (3,) submap error std
         self.max_step_m = 5.0  # [m] filter motion between two scans beyond this: diverged
-        self._prev_prior: np.ndarray | None = None
         self._optimizations = 0
         self._grid: OccupancyGrid | None = None
         self._grid_stamp = -math.inf
@@ -216,12 +233,17 @@ class SlamLocalizer:
         self._heading: tuple[float, float] | None = None  # (stamp, yaw)
 
     def localize(
-        self, points_xy: np.ndarray, kinds: np.ndarray, prior: np.ndarray, stamp: float = 0.0
+        self,
+        points_xy: np.ndarray,
+        kinds: np.ndarray,
+        prior: np.ndarray,
+        stamp: float = 0.0,
+        motion: np.ndarray | None = None,
     ) -> ScanMatch | None:
-        """Add the scan to the SLAM; its pose and covariance (None for the first scan or a
+        """Add the scan to the SLAM with ``motion`` as its odometry (``prior`` is not used:
+        the SLAM's frame is its own); its pose and covariance (None for the first scan or a
         failed match), after mapping it."""
-        prior = np.asarray(prior, dtype=float)
-        odom = None if self._prev_prior is None else relative_pose(self._prev_prior, prior)
+        odom = None if motion is None else np.asarray(motion, dtype=float)
         if odom is not None and not (
             np.all(np.isfinite(odom)) and math.hypot(odom[0], odom[1]) <= self.max_step_m
         ):
@@ -229,7 +251,6 @@ class SlamLocalizer:
             # map the scan there; without pose updates the filter turns unhealthy and the
             # mission lands, instead of a map growing to the diverged pose
             return None
-        self._prev_prior = prior.copy()
         heading = None
         std, latest = self.heading_std, self._heading
         if std is not None and latest and abs(stamp - latest[0]) <= self.heading_max_age_s:
@@ -323,6 +344,9 @@ class Navigator:
         self._align_imu: list[ImuSample] = []
         self._align_compass: list[CompassReading] = []
         self._pending: deque[tuple[float, PoseMeasurement]] = deque()
+        # (3,) the filter's planar pose at the last localized scan, moved with the filter by
+        # every pose measurement fused since (see ``_fuse_pose``) [m, m, rad]
+        self._prev_prior: np.ndarray | None = None
         self._estimate: StateEstimate | None = None
         self.last_match: ScanMatch | None = None
         self._rest_z: float | None = None
@@ -349,8 +373,29 @@ class Navigator:
             self.ekf.add_rest(sample.stamp, self._rest_z)
             self._last_rest = sample.stamp
         while self._pending and self._pending[0][0] <= sample.stamp:
-            self.ekf.add_pose(self._pending.popleft()[1])
+            self._fuse_pose(self._pending.popleft()[1])
         self._estimate = None
+
+    def _fuse_pose(self, measurement: PoseMeasurement) -> None:
+        """Fuse a pose measurement, and move the last scan's prior with the filter's jump.
+
+        The motion the localizer gets between two scans must be the filter's own (IMU,
+        compass, altimeter), not the corrections made by the scan poses it gave: with
+        ``before`` and ``after`` the filter's planar pose around the update, the last scan's
+        prior ``p`` becomes ``after (+) (before (-) p)``, so the next motion is the motion
+        from ``p`` to the update in the old estimate, then from the update to the scan in the
+        new one. Without this every correction came back in the next prior and was counted
+        twice (docs/slam.md, "Session 9")."""
+        before = self._planar_pose()
+        self.ekf.add_pose(measurement)
+        if self._prev_prior is not None:
+            after = self._planar_pose()
+            self._prev_prior = compose(after, relative_pose(before, self._prev_prior))
+
+    def _planar_pose(self) -> np.ndarray:
+        """(3,) the filter's x [m], y [m] and yaw [rad] now."""
+        x = self.ekf.state
+        return np.array([x[0], x[1], yaw_from_quaternion(x[6:10])])
 
     def set_resting(self, rest_z: float | None) -> None:
         """The vehicle rests on the floor with its body origin at ``rest_z`` [m] (the mission
@@ -391,7 +436,9 @@ class Navigator:
             self.scans_unmatched += 1
             return
         prior = np.array([est.position[0], est.position[1], yaw])
-        match = self.localizer.localize(points, kinds, prior, scan.stamp)
+        motion = None if self._prev_prior is None else relative_pose(self._prev_prior, prior)
+        self._prev_prior = prior
+        match = self.localizer.localize(points, kinds, prior, scan.stamp, motion)
         if match is None:
             self.scans_unmatched += 1
             return

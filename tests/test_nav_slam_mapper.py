@@ -166,10 +166,12 @@ def test_slam_localizer_does_not_map_a_diverged_filter_motion() -> None:
     loc = SlamLocalizer(np.array([0.0, 0.0, 0.0]))
     loc.localize(pts, kinds, np.array([0.0, 0.0, 0.0]), 0.0)
     shape = loc.mapper.log_odds.shape
-    assert loc.localize(pts, kinds, np.array([5e5, 0.0, 0.0]), 0.1) is None
+    jump = np.array([5e5, 0.0, 0.0])
+    assert loc.localize(pts, kinds, jump, 0.1, motion=jump) is None
     assert loc.mapper.log_odds.shape == shape and len(loc.slam.local) == 1
     # a physical step is still mapped and matched
-    assert loc.localize(pts, kinds, np.array([0.05, 0.0, 0.0]), 0.2) is not None
+    step = np.array([0.05, 0.0, 0.0])
+    assert loc.localize(pts, kinds, step, 0.2, motion=step) is not None
     assert len(loc.slam.local) == 2
 
 
@@ -183,6 +185,12 @@ def _box_scan(x: float, half_m: float = 2.0, n: int = 360) -> tuple[np.ndarray, 
         ty = np.where(np.abs(s) > 1e-9, np.sign(s) * half_m / s, np.inf)
     r = np.minimum(tx, ty)
     return np.stack([r * c, r * s], axis=1), np.full(n, WALL, np.int8)
+
+
+def _motion_x(xs: np.ndarray, k: int) -> np.ndarray | None:
+    """(3,) odometry from scan k-1 to scan k of a flight along x through ``xs`` [m] at yaw 0
+    (None for the first scan)."""
+    return None if k == 0 else np.array([xs[k] - xs[k - 1], 0.0, 0.0])
 
 
 def test_slam_localizer_puts_compass_headings_on_its_nodes() -> None:
@@ -200,7 +208,7 @@ def test_slam_localizer_puts_compass_headings_on_its_nodes() -> None:
     for k, x in enumerate(xs):
         loc.add_heading(0.1 * k, 0.05)
         pts, kinds = _box_scan(float(x))
-        loc.localize(pts, kinds, np.array([x, 0.0, 0.0]), 0.1 * k)
+        loc.localize(pts, kinds, np.array([x, 0.0, 0.0]), 0.1 * k, _motion_x(xs, k))
     g = loc.slam.graph
     assert len(g.headings) == len(loc.slam.node_ids) >= 10
     assert loc.slam.n_optimizations >= 2
@@ -211,7 +219,8 @@ def test_slam_localizer_puts_compass_headings_on_its_nodes() -> None:
     n = len(g.headings)
     loc.add_heading(0.0, 0.05)
     pts, kinds = _box_scan(1.2)
-    loc.localize(pts, kinds, np.array([1.2, 0.0, 0.0]), 0.1 * len(xs) + 1.0)
+    loc.localize(pts, kinds, np.array([1.2, 0.0, 0.0]), 0.1 * len(xs) + 1.0,
+                 np.array([1.2 - xs[-1], 0.0, 0.0]))  # fmt: skip
     assert len(g.headings) == n
     # off by default
     off = SlamLocalizer(np.array([0.0, 0.0, 0.0]))
@@ -226,10 +235,11 @@ def test_the_global_map_is_rebuilt_only_when_an_optimization_moves_its_scans() -
     loc = SlamLocalizer(np.array([0.0, 0.0, 0.0]), max_range_m=5.6)
     xs = np.concatenate([np.arange(0.0, 1.5, 0.35), np.arange(1.4, -1.5, -0.35)])
     for k, x in enumerate(xs):
-        loc.localize(*_box_scan(float(x)), np.array([x, 0.0, 0.0]), 0.1 * k)
+        loc.localize(*_box_scan(float(x)), np.array([x, 0.0, 0.0]), 0.1 * k, _motion_x(xs, k))
     mapper, n = loc.mapper, loc.mapper.n_updates
     loc.slam.optimize()  # nothing to correct: the scans stay where the map has them
-    loc.localize(*_box_scan(-1.4), np.array([-1.4, 0.0, 0.0]), 0.1 * len(xs))
+    loc.localize(*_box_scan(-1.4), np.array([-1.4, 0.0, 0.0]), 0.1 * len(xs),
+                 np.array([-1.4 - xs[-1], 0.0, 0.0]))  # fmt: skip
     assert loc.mapper is mapper and mapper.n_updates == n + 1  # not rebuilt, scan inserted
     # a compass 0.3 rad off turns the nodes by some 0.05 rad (see the test above): at 5.6 m
     # more than half a cell, so the map is rebuilt from the optimized poses
@@ -237,7 +247,8 @@ def test_the_global_map_is_rebuilt_only_when_an_optimization_moves_its_scans() -
     loc.slam.config.optimize_every_headings = 5
     for k, x in enumerate(xs):
         loc.add_heading(0.1 * (k + 20), 0.3)
-        loc.localize(*_box_scan(float(x)), np.array([x, 0.0, 0.0]), 0.1 * (k + 20))
+        motion = _motion_x(xs, k) if k else np.array([x + 1.4, 0.0, 0.0])
+        loc.localize(*_box_scan(float(x)), np.array([x, 0.0, 0.0]), 0.1 * (k + 20), motion)
     assert loc.slam.n_optimizations >= 3 and loc.mapper is not mapper
     poses = loc.slam.poses()
     held = np.array(loc._map_poses)
@@ -257,7 +268,7 @@ def test_a_scan_with_no_wall_return_keeps_the_prior_pose() -> None:
     loc.localize(*_box_scan(0.0), np.zeros(3), 0.0)
     pts, _ = _box_scan(0.1)
     prior = np.array([0.1, 0.0, 0.0])
-    match = loc.localize(pts, np.full(len(pts), NO_RETURN, np.int8), prior, 0.1)
+    match = loc.localize(pts, np.full(len(pts), NO_RETURN, np.int8), prior, 0.1, prior)
     assert match is None and loc.slam.n_failures == 1
     assert np.allclose(loc.slam.local[-1], prior)
 

@@ -1,0 +1,66 @@
+"""The navigator's pipeline around the localizer: what it is given and when."""
+
+from __future__ import annotations
+
+import numpy as np
+from test_nav_ekf_consistency import initial_covariance, start_filter, synthetic_flight
+
+from nav.angles import wrap_angle, yaw_from_quaternion
+from nav.ekf import EkfConfig
+from nav.msgs import LaserScan
+from nav.navigator import Navigator, NavigatorConfig
+from nav.slam.matcher import ScanMatch
+from nav.slam.posegraph import relative_pose
+
+
+class _ShiftedLocalizer:
+    """A perfect localizer in a map frame shifted from W by ``shift`` (3,): records the
+    motion it is given and answers the true pose in its frame."""
+
+    uses_heading = False
+
+    def __init__(self, truth, shift: np.ndarray) -> None:  # noqa: ANN001 (stamp -> pose)
+        self.truth, self.shift = truth, shift
+        self.motions: list[tuple[float, np.ndarray | None]] = []
+
+    def localize(self, points_xy, kinds, prior, stamp, motion=None):  # noqa: ANN001, ANN201
+        self.motions.append((stamp, motion))
+        pose = self.truth(stamp) + self.shift
+        cov = np.diag([0.01**2, 0.01**2, 0.002**2])
+        return ScanMatch(pose, cov, 1.0, 0.01, 1, True, 1.0)
+
+    def add_heading(self, stamp: float, yaw: float) -> None: ...
+
+
+def test_the_localizer_gets_the_filters_motion_without_its_own_corrections() -> None:
+    # every scan pose is (0.2, -0.1) m off the filter's frame: the filter jumps to the
+    # localizer's frame at the first fused poses. The motion between two scans handed to the
+    # localizer must be the flight's (IMU), not that jump counted again
+    config = EkfConfig()
+    flight = synthetic_flight(3, 6.0, config)
+    poses = np.c_[flight.x[:, 0:2], [yaw_from_quaternion(q) for q in flight.x[:, 6:10]]]
+
+    def truth(stamp: float) -> np.ndarray:
+        return poses[int(round((stamp - flight.t[0]) / (flight.t[1] - flight.t[0])))]
+
+    loc = _ShiftedLocalizer(truth, np.array([0.2, -0.1, 0.0]))
+    nav = Navigator(start_filter(flight, config, initial_covariance(), None), loc,
+                    flight.x[0, 0:3], NavigatorConfig(ceiling_z_m=10.0))  # fmt: skip
+    beams = 360
+    for k in range(1, len(flight.imu)):
+        nav.add_imu(flight.imu[k])
+        if k % 20 == 0:  # 10 Hz
+            nav.add_scan(LaserScan(float(flight.t[k]), -np.pi, 2 * np.pi / beams, 0.05, 5.6,
+                                   np.full(beams, 2.0)))  # fmt: skip
+    assert loc.motions[0][1] is None and len(loc.motions) >= 25
+    est = nav.estimate()
+    shifted = poses[-1, :2] + loc.shift[:2]
+    assert np.hypot(*(est.position[:2] - shifted)) < 0.02  # the filter is in the new frame
+    errors = []
+    for (s0, _), (s1, motion) in zip(loc.motions[:-1], loc.motions[1:], strict=True):
+        true = relative_pose(truth(s0), truth(s1))
+        errors.append(np.r_[motion[:2] - true[:2], wrap_angle(motion[2] - true[2])])
+    errors = np.abs(np.array(errors))
+    # the filter's velocity takes part of the jump (up to 7 mm per step); the difference of
+    # the priors would have handed the localizer the 0.17 m jump of the first fused pose
+    assert errors[:, :2].max() < 0.01 and errors[:, 2].max() < 0.001
