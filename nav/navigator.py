@@ -6,7 +6,9 @@ scan goes through these steps::
 
     project   tilt the scan into the horizontal plane with the EKF's roll and pitch,
               drop floor/ceiling hits and no-returns from the matching points
-    prior     the EKF pose at the scan's stamp
+    prior     the EKF pose at the scan's stamp, and the EKF's own motion since the previous
+              scan (IMU, compass, altimeter; not the scan poses' corrections): the SLAM's
+              odometry
     match     scan-to-map matching (the known floorplan, or the SLAM map)
     delay     the pose measurement becomes available ``match_latency_s`` later
     fuse      the EKF fuses it at the scan's stamp (state history and replay)
