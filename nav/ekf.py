@@ -468,6 +468,15 @@ class ErrorStateEkf:
         """Fuse a scan-match pose at the stamp of its scan (replaying the IMU since then)."""
         return self._add("pose", measurement.stamp, measurement)
 
+    def skip_pose(self, stamp: float) -> None:
+        """A scan at ``stamp`` [s] had too few returns within the laser's range to match (open
+        space): the pose stream is alive with nothing to say. Counted as skipped and usable
+        for the timeout, as an out-of-range altimeter reading is; the filter dead-reckons and
+        its growing horizontal std (``max_horizontal_std``) decides its health."""
+        c = self._counters["pose"]
+        c.skipped += 1
+        c.last_usable = max(c.last_usable, float(stamp))
+
     def _add(self, sensor: str, stamp: float, msg: object) -> bool:
         if not self._initialized:
             raise RuntimeError("ErrorStateEkf: initialize() or initialize_at_rest() first")

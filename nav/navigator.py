@@ -435,7 +435,9 @@ class Navigator:
             float(est.position[2]),
         )  # fmt: skip
         if int(np.count_nonzero(kinds == WALL)) < cfg.min_match_points:
+            # nothing within range to match: the laser works, the space is open
             self.scans_unmatched += 1
+            self.ekf.skip_pose(scan.stamp)
             return
         prior = np.array([est.position[0], est.position[1], yaw])
         motion = None if self._prev_prior is None else relative_pose(self._prev_prior, prior)

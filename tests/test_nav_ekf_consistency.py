@@ -182,16 +182,20 @@ def run_filter(
     restamp_late_poses: bool = False,
     every: int = 20,
     on_pose=None,
+    on_imu=None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Feed a flight to the filter; poses arrive ``pose_latency`` IMU samples after their stamp.
 
-    ``restamp_late_poses`` gives a late pose its arrival time as stamp (fused as if current).
+    ``restamp_late_poses`` gives a late pose its arrival time as stamp (fused as if current);
+    ``on_pose(ekf, accepted)`` is called after each pose, ``on_imu(ekf, k)`` after IMU sample k.
     Returns the IMU indices sampled every ``every`` steps, the (m, 15) errors and (m, 15, 15)
     covariances there.
     """
     idx, errors, covs = [], [], []
     for k in range(1, len(flight.imu)):
         ekf.add_imu(flight.imu[k])
+        if on_imu is not None:
+            on_imu(ekf, k)
         if k in flight.compass:
             ekf.add_compass(flight.compass[k])
         if k in flight.altimeter:

@@ -64,3 +64,28 @@ def test_the_localizer_gets_the_filters_motion_without_its_own_corrections() -> 
     # the filter's velocity takes part of the jump (up to 7 mm per step); the difference of
     # the priors would have handed the localizer the 0.17 m jump of the first fused pose
     assert errors[:, :2].max() < 0.01 and errors[:, 2].max() < 0.001
+
+
+def test_scans_with_nothing_in_range_keep_the_pose_stream_alive() -> None:
+    # 3 s of scans whose beams all go beyond the range (open space): no pose to fuse, but the
+    # laser works. The filter stays healthy on the IMU; with no scans at all it times out
+    config = EkfConfig()
+    flight = synthetic_flight(4, 3.0, config)
+    beams = 360
+    results = {}
+    for laser_on in (True, False):
+        loc = _ShiftedLocalizer(lambda stamp: np.zeros(3), np.zeros(3))
+        nav = Navigator(start_filter(flight, config, initial_covariance(), None), loc,
+                        flight.x[0, 0:3], NavigatorConfig(ceiling_z_m=10.0))  # fmt: skip
+        for k in range(1, len(flight.imu)):
+            nav.add_imu(flight.imu[k])
+            if k in flight.compass:
+                nav.add_compass(flight.compass[k])
+            if k in flight.altimeter:
+                nav.add_range(flight.altimeter[k])
+            if laser_on and k % 20 == 0:
+                nav.add_scan(LaserScan(float(flight.t[k]), -np.pi, 2 * np.pi / beams, 0.05,
+                                       5.6, np.full(beams, np.nan)))  # fmt: skip
+        results[laser_on] = (nav.estimate().healthy, nav.scans_unmatched, loc.motions)
+    assert results[True][0] and results[True][1] >= 29 and results[True][2] == []
+    assert not results[False][0]
