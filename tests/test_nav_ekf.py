@@ -279,16 +279,21 @@ def test_missing_pose_stream_times_out() -> None:
     ekf2 = start_filter(flight, lenient, initial_covariance(), None)
     run_filter(ekf2, flight)
     assert ekf2.health.healthy
+
     # scans with nothing in range (skip_pose at 10 Hz) keep the stream usable: the filter
     # dead-reckons, healthy while its horizontal std stays below max_horizontal_std
+    def open_space_scans(ekf: ErrorStateEkf, k: int) -> None:
+        if k % 20 == 0:  # 10 Hz
+            ekf.skip_pose(flight.t[k])
+
     ekf3 = start_filter(flight, config, initial_covariance(), None)
-    run_filter(ekf3, flight, on_imu=lambda e, k: k % 20 or e.skip_pose(flight.t[k]))
+    run_filter(ekf3, flight, on_imu=open_space_scans)
     h = ekf3.health
     assert h.pose.healthy and h.healthy and h.pose.skipped == (len(flight.imu) - 1) // 20
     assert h.pose.accepted == 0 and math.sqrt(ekf3.covariance[0, 0]) > 0.05  # it grew
     tight = replace(config, max_horizontal_std=0.05)
     ekf4 = start_filter(flight, tight, initial_covariance(), None)
-    run_filter(ekf4, flight, on_imu=lambda e, k: k % 20 or e.skip_pose(flight.t[k]))
+    run_filter(ekf4, flight, on_imu=open_space_scans)
     assert ekf4.health.pose.healthy and not ekf4.health.healthy
 
 

@@ -32,26 +32,37 @@ class _ShiftedLocalizer:
     def add_heading(self, stamp: float, yaw: float) -> None: ...
 
 
+def _fly(flight, localizer: _ShiftedLocalizer, ranges: np.ndarray | None) -> Navigator:  # noqa: ANN001
+    """Feed a synthetic flight's IMU, compass and altimeter to a navigator (filter started at
+    the truth) with ``localizer``, and a 10 Hz scan of ``ranges`` (n,) [m] over 360 deg
+    (None: no scans)."""
+    config = EkfConfig()
+    nav = Navigator(start_filter(flight, config, initial_covariance(), None), localizer,
+                    flight.x[0, 0:3], NavigatorConfig(ceiling_z_m=10.0))  # fmt: skip
+    for k in range(1, len(flight.imu)):
+        nav.add_imu(flight.imu[k])
+        if k in flight.compass:
+            nav.add_compass(flight.compass[k])
+        if k in flight.altimeter:
+            nav.add_range(flight.altimeter[k])
+        if ranges is not None and k % 20 == 0:
+            step = 2 * np.pi / len(ranges)
+            nav.add_scan(LaserScan(float(flight.t[k]), -np.pi, step, 0.05, 5.6, ranges))
+    return nav
+
+
 def test_the_localizer_gets_the_filters_motion_without_its_own_corrections() -> None:
     # every scan pose is (0.2, -0.1) m off the filter's frame: the filter jumps to the
     # localizer's frame at the first fused poses. The motion between two scans handed to the
     # localizer must be the flight's (IMU), not that jump counted again
-    config = EkfConfig()
-    flight = synthetic_flight(3, 6.0, config)
+    flight = synthetic_flight(3, 6.0, EkfConfig())
     poses = np.c_[flight.x[:, 0:2], [yaw_from_quaternion(q) for q in flight.x[:, 6:10]]]
 
     def truth(stamp: float) -> np.ndarray:
         return poses[int(round((stamp - flight.t[0]) / (flight.t[1] - flight.t[0])))]
 
     loc = _ShiftedLocalizer(truth, np.array([0.2, -0.1, 0.0]))
-    nav = Navigator(start_filter(flight, config, initial_covariance(), None), loc,
-                    flight.x[0, 0:3], NavigatorConfig(ceiling_z_m=10.0))  # fmt: skip
-    beams = 360
-    for k in range(1, len(flight.imu)):
-        nav.add_imu(flight.imu[k])
-        if k % 20 == 0:  # 10 Hz
-            nav.add_scan(LaserScan(float(flight.t[k]), -np.pi, 2 * np.pi / beams, 0.05, 5.6,
-                                   np.full(beams, 2.0)))  # fmt: skip
+    nav = _fly(flight, loc, np.full(360, 2.0))
     assert loc.motions[0][1] is None and len(loc.motions) >= 25
     est = nav.estimate()
     shifted = poses[-1, :2] + loc.shift[:2]
@@ -69,23 +80,11 @@ def test_the_localizer_gets_the_filters_motion_without_its_own_corrections() -> 
 def test_scans_with_nothing_in_range_keep_the_pose_stream_alive() -> None:
     # 3 s of scans whose beams all go beyond the range (open space): no pose to fuse, but the
     # laser works. The filter stays healthy on the IMU; with no scans at all it times out
-    config = EkfConfig()
-    flight = synthetic_flight(4, 3.0, config)
-    beams = 360
+    flight = synthetic_flight(4, 3.0, EkfConfig())
     results = {}
-    for laser_on in (True, False):
+    for ranges in (np.full(360, np.nan), None):
         loc = _ShiftedLocalizer(lambda stamp: np.zeros(3), np.zeros(3))
-        nav = Navigator(start_filter(flight, config, initial_covariance(), None), loc,
-                        flight.x[0, 0:3], NavigatorConfig(ceiling_z_m=10.0))  # fmt: skip
-        for k in range(1, len(flight.imu)):
-            nav.add_imu(flight.imu[k])
-            if k in flight.compass:
-                nav.add_compass(flight.compass[k])
-            if k in flight.altimeter:
-                nav.add_range(flight.altimeter[k])
-            if laser_on and k % 20 == 0:
-                nav.add_scan(LaserScan(float(flight.t[k]), -np.pi, 2 * np.pi / beams, 0.05,
-                                       5.6, np.full(beams, np.nan)))  # fmt: skip
-        results[laser_on] = (nav.estimate().healthy, nav.scans_unmatched, loc.motions)
+        nav = _fly(flight, loc, ranges)
+        results[ranges is not None] = (nav.estimate().healthy, nav.scans_unmatched, loc.motions)
     assert results[True][0] and results[True][1] >= 29 and results[True][2] == []
     assert not results[False][0]
