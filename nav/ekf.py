@@ -165,6 +165,13 @@ class _SensorCounters:
         self.last_stamp = -math.inf
         self.last_nis = math.nan
 
+    def skip(self, stamp: float, usable: bool) -> None:
+        """A message at ``stamp`` [s] not fused; ``usable``: the sensor works and legitimately
+        had nothing to say (it counts for the timeout)."""
+        self.skipped += 1
+        if usable:
+            self.last_usable = max(self.last_usable, float(stamp))
+
 
 @dataclass(slots=True)
 class _Step:
@@ -473,9 +480,7 @@ class ErrorStateEkf:
         space): the pose stream is alive with nothing to say. Counted as skipped and usable
         for the timeout, as an out-of-range altimeter reading is; the filter dead-reckons and
         its growing horizontal std (``max_horizontal_std``) decides its health."""
-        c = self._counters["pose"]
-        c.skipped += 1
-        c.last_usable = max(c.last_usable, float(stamp))
+        self._counters["pose"].skip(stamp, usable=True)
 
     def _add(self, sensor: str, stamp: float, msg: object) -> bool:
         if not self._initialized:
@@ -564,8 +569,7 @@ class ErrorStateEkf:
             r22 = 1.0 - 2.0 * (x[6] * x[6] + x[7] * x[7])
             if not msg.valid or r22 < math.cos(cfg.altimeter_max_tilt):
                 if record:
-                    c.skipped += 1
-                    c.last_usable = max(c.last_usable, stamp)
+                    c.skip(stamp, usable=True)
                 return False
             y, H, R = em.altimeter_model(x, msg.range_m, cfg.floor_z, cfg.altimeter_std)
         else:
@@ -573,7 +577,7 @@ class ErrorStateEkf:
             y, H, R, horizontal = self._compass_model(x, msg)
             if horizontal < cfg.compass_min_horizontal_field:
                 if record:
-                    c.skipped += 1
+                    c.skip(stamp, usable=False)
                 return False
         PHt = self._P @ H.T
         S = H @ PHt + R
