@@ -40,7 +40,7 @@ from nav.msgs import (
     RangeReading,
     StateEstimate,
 )
-from nav.slam.mapper import WALL, project_scan
+from nav.slam.mapper import WALL, MapHistory, project_scan
 from nav.slam.matcher import DistanceMap, ScanMatch, ScanMatcher
 from nav.slam.offline import SlamConfig, SubmapSlam, scan_due
 from nav.slam.posegraph import compose, relative_pose
@@ -218,6 +218,7 @@ class SlamLocalizer:
         # explore had not reached 300 simulated s after 45 min of CPU)
         self.map_insert_period_s = 0.1  # [s]
         self._inserted_stamp = -math.inf
+        self._history = MapHistory()  # copies of the global map for partial rebuilds
         # after a pose-graph optimization the global map is rebuilt only when one of its scans
         # moved farther than this: its position change plus the range limit times its turn
         # (the farthest endpoint's shift; half a cell). In a whole office explore half of the
@@ -261,10 +262,7 @@ class SlamLocalizer:
         self._stamp = stamp
         rebuilt = self.slam.n_optimizations != self._optimizations and self._rebuild_map()
         if not rebuilt and scan_due(stamp, self._inserted_stamp, self.map_insert_period_s):
-            self.mapper.update_kinds(pose, points_xy, kinds)
-            self._inserted_stamp = stamp
-            self._map_scans.append(len(self.slam.scans) - 1)
-            self._map_poses.append(np.array(pose, dtype=float))
+            self._insert(len(self.slam.scans) - 1, pose)
         match = self.slam.last_match
         if match is None:
             return None
@@ -291,28 +289,46 @@ class SlamLocalizer:
 
     def finish(self) -> None:
         """Landed: optimize the pose graph with every loop closure found (they are applied
-        in batches during the flight) and rebuild the map from the optimized poses, as the
-        map of record (what the run writes out)."""
+        in batches during the flight) and rebuild the whole map from the optimized poses, as
+        the map of record (what the run writes out)."""
         if self.slam.node_ids:
             self.slam.optimize()
-            self._rebuild_map()
+            self._rebuild_map(whole=True)
 
-    def _rebuild_map(self) -> bool:
+    def _insert(self, k: int, pose: np.ndarray) -> None:
+        """Insert scan ``k`` of the SLAM into the global map at ``pose`` (3,) [m, m, rad]."""
+        self.mapper.update_kinds(pose, *self.slam.scans[k])
+        self._inserted_stamp = self.slam.stamps[k]
+        self._map_scans.append(k)
+        self._map_poses.append(np.array(pose, dtype=float))
+        self._history.record(len(self._map_scans), self.mapper)
+
+    def _rebuild_map(self, whole: bool = False) -> bool:
         """The global map rebuilt from the pose graph's latest optimization, when that moved
-        one of its scans by more than ``map_rebuild_tolerance_m``; True if rebuilt."""
+        one of its scans by more than ``map_rebuild_tolerance_m``; True if rebuilt.
+
+        The scans before the first that moved stay as they went in (each within the
+        tolerance of its new pose): the rebuild goes on from the map's last copy before it
+        (:class:`nav.slam.mapper.MapHistory`). ``whole``: every scan again, from an empty map.
+        """
         self._optimizations = self.slam.n_optimizations
         poses = self.slam.poses()
-        if self._map_scans:
+        first = 0  # position in the map's scans of the first to insert again
+        if self._map_scans and not whole:
             old = np.array(self._map_poses)
             new = poses[self._map_scans]
             turn = np.abs(wrap_angle(new[:, 2] - old[:, 2]))
             shift = np.hypot(*(new[:, :2] - old[:, :2]).T) + self.slam.config.max_range_m * turn
-            if shift.max() <= self.map_rebuild_tolerance_m:
+            moved = np.flatnonzero(shift > self.map_rebuild_tolerance_m)
+            if not len(moved):
                 return False
-        self._map_scans = self.slam.map_scans(self.map_insert_period_s)
-        self.mapper = self.slam.build_map(poses, scans=self._map_scans)
-        self._map_poses = list(poses[self._map_scans])
-        self._inserted_stamp = self.slam.stamps[self._map_scans[-1]]
+            first = int(moved[0])
+        scans = self.slam.map_scans(self.map_insert_period_s)  # the kept ones are its prefix
+        kept, mapper = self._history.restore(first)
+        self.mapper = mapper or self.slam.build_map(poses, scans=[])
+        del self._map_scans[kept:], self._map_poses[kept:]
+        for k in scans[kept:]:
+            self._insert(k, poses[k])
         self._grid = None
         return True
 

@@ -13,6 +13,7 @@ from nav.slam.mapper import (
     NO_RETURN,
     WALL,
     LogOddsMapper,
+    MapHistory,
     MapperConfig,
     _incidence_sine,
     project_scan,
@@ -257,6 +258,69 @@ def test_the_global_map_is_rebuilt_only_when_an_optimization_moves_its_scans() -
     # every scan is in the map within the tolerance of its optimized pose
     shift = np.hypot(*(held[:, :2] - poses[:, :2]).T) + 5.6 * np.abs(held[:, 2] - poses[:, 2])
     assert shift.max() <= loc.map_rebuild_tolerance_m + 1e-9
+
+
+def test_a_map_goes_on_from_its_history_as_if_built_whole() -> None:
+    scans = [(np.array([0.1 * k, 0.05 * k, 0.02 * k]), *_box_scan(0.1 * k)) for k in range(12)]
+    whole = LogOddsMapper(CFG)
+    history = MapHistory(every=4, max_copies=10)
+    for k, (pose, pts, kinds) in enumerate(scans):
+        whole.update_kinds(pose, pts, kinds)
+        history.record(k + 1, whole)
+    kept, mapper = history.restore(10)  # copies after 4 and 8 scans: the one of 8
+    assert kept == 8 and mapper is not None and mapper.n_updates == 8
+    for pose, pts, kinds in scans[kept:]:
+        mapper.update_kinds(pose, pts, kinds)
+    np.testing.assert_array_equal(mapper.log_odds, whole.log_odds)
+    np.testing.assert_array_equal(mapper.observed, whole.observed)
+    np.testing.assert_array_equal(mapper.moments, whole.moments)
+    # the copy handed out is the caller's to change; later copies are gone
+    assert history.restore(9)[0] == 8 and history.restore(3) == (0, None)
+
+
+def test_map_history_keeps_recent_copies_dense_and_old_ones_sparse() -> None:
+    history = MapHistory(every=1, max_copies=8)
+    mapper = LogOddsMapper(CFG)
+    for n in range(1, 41):
+        history.record(n, mapper)
+    kept = [n for n, _ in history._copies]
+    assert len(kept) <= 8 and kept[-1] == 40
+    steps = np.diff(kept)
+    assert steps[-1] == 1 and steps[0] > 1 and (np.diff(steps) <= 0).all()
+
+
+def test_a_rebuild_goes_on_from_the_last_copy_before_the_first_moved_scan(monkeypatch) -> None:
+    from nav.navigator import SlamLocalizer
+
+    loc = SlamLocalizer(np.array([0.0, 0.0, 0.0]), max_range_m=5.6)
+    loc._history = MapHistory(every=5)
+    xs = np.concatenate([np.arange(0.0, 1.5, 0.1), np.arange(1.4, -1.5, -0.1)])
+    for k, x in enumerate(xs):
+        loc.localize(*_box_scan(float(x)), np.array([x, 0.0, 0.0]), 0.1 * k, _motion_x(xs, k))
+    held = np.array(loc._map_poses)
+    # the last node moves 10 cm: its scans (and only they) move by more than the tolerance
+    slam = loc.slam
+    slam.graph.poses[slam.node_ids[-1]] = slam.graph.poses[slam.node_ids[-1]] + [0.1, 0.0, 0.0]
+    first = slam.node_scan[-1]
+    inserted = []
+    update = LogOddsMapper.update_kinds
+
+    def counted(self: LogOddsMapper, pose: np.ndarray, *scan: np.ndarray) -> None:
+        inserted.append(pose)
+        update(self, pose, *scan)
+
+    monkeypatch.setattr(LogOddsMapper, "update_kinds", counted)
+    assert loc._rebuild_map()
+    kept = first // 5 * 5  # the last copy before it
+    assert len(inserted) == len(xs) - kept
+    new = np.array(loc._map_poses)
+    np.testing.assert_array_equal(new[:kept], held[:kept])  # kept as they went in
+    np.testing.assert_allclose(new[first:, 0], held[first:, 0] + 0.1, atol=1e-9)
+    # landed: the map of record is built whole from the final poses
+    n_scans = len(loc.slam.scans)
+    loc.finish()
+    assert loc.mapper.n_updates == n_scans
+    np.testing.assert_allclose(np.array(loc._map_poses), loc.slam.poses())
 
 
 def test_a_scan_with_no_wall_return_keeps_the_prior_pose() -> None:

@@ -26,7 +26,7 @@ import numpy as np
 from maps.grid import OccupancyGrid
 from nav.jit import kernel
 from nav.msgs import LaserScan
-from nav.slam.matcher import DistanceMap, transform_points
+from nav.slam.matcher import DistanceMap
 
 WALL = 0  # beam kind: hit a wall (an obstacle in the horizontal map)
 FLOOR_CEILING = 1  # beam kind: hit the floor or the ceiling (free space, not a wall)
@@ -161,22 +161,105 @@ _CHORD_M = 0.5  # [m] endpoints of a chord farther apart are not taken as one su
 _CHORD_STEPS = 3
 
 
-def _incidence_sine(q: np.ndarray, vec: np.ndarray, hits: np.ndarray, floor: float) -> np.ndarray:
+@kernel
+def _incidence_sine(q, vec, hits, floor):  # noqa: ANN001, ANN202 (numba kernel)
     """(n,) sine of the angle between each beam ``vec`` (n, 2) [m] and the surface it hits, at
     least ``floor`` (in (0, 1]): the surface's direction at endpoint i of ``q`` (n, 2) [m, in
     beam order] is the chord between endpoints i - k and i + k (``_CHORD_STEPS``) when both
     are ``hits`` (n,) bool less than ``_CHORD_M`` apart; 1 elsewhere."""
     k = _CHORD_STEPS
-    out = np.ones(q.shape[0])
-    if q.shape[0] > 2 * k:
-        chord = q[2 * k :] - q[: -2 * k]
-        beam = vec[k:-k]
-        length = np.hypot(chord[:, 0], chord[:, 1])
-        norm = length * np.hypot(beam[:, 0], beam[:, 1])
-        ok = hits[2 * k :] & hits[: -2 * k] & (length < _CHORD_M) & (norm > 0)
-        cross = np.abs(beam[:, 0] * chord[:, 1] - beam[:, 1] * chord[:, 0])
-        out[k:-k] = np.where(ok, cross / np.where(ok, norm, 1.0), 1.0)
-    return np.maximum(out, floor)
+    n = q.shape[0]
+    out = np.ones(n)
+    for i in range(k, n - k):
+        a, b = i - k, i + k
+        if not (hits[a] and hits[b]):
+            continue
+        cx, cy = q[b, 0] - q[a, 0], q[b, 1] - q[a, 1]
+        length = math.hypot(cx, cy)
+        norm = length * math.hypot(vec[i, 0], vec[i, 1])
+        if length < _CHORD_M and norm > 0.0:
+            out[i] = abs(vec[i, 0] * cy - vec[i, 1] * cx) / norm
+    for i in range(n):
+        out[i] = max(out[i], floor)
+    return out
+
+
+@kernel
+def _scan_endpoints(
+    pose, pts, usable, no_ret, free_only, sensor_body, clear_m, depth, min_sine
+):  # fmt: skip  # noqa: ANN001, ANN202 (numba kernel; see LogOddsMapper.update)
+    """A scan's swept polygon in W: ``(q, sensor, hits, box)``.
+
+    ``q`` (n, 2) [m]: the vertices after the sensor's position ``sensor`` (2,) [m], each beam's
+    endpoint ``pts`` (n, 2) [m, body plane] at ``pose`` (3,); a no-return beam (``no_ret``)
+    clipped to ``clear_m`` from the sensor; a beam not ``usable`` or not finite at the sensor
+    itself; a wall hit (``hits`` (n,) bool: valid, neither no-return nor ``free_only``) moved
+    ``depth`` [m] across the surface beyond its endpoint, i.e. ``depth / sine`` along the beam
+    with the incidence sine at least ``min_sine`` (no move when ``depth`` is 0). ``box`` (4,)
+    [m]: the polygon's x, y minimum and x, y maximum."""
+    n = pts.shape[0]
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    sensor = np.empty(2)
+    sensor[0] = pose[0] + c * sensor_body[0] - s * sensor_body[1]
+    sensor[1] = pose[1] + s * sensor_body[0] + c * sensor_body[1]
+    q = np.empty((n, 2))
+    vec = np.empty((n, 2))  # beams from the sensor, unclipped [m]
+    hits = np.zeros(n, np.bool_)
+    for i in range(n):
+        px, py = pts[i, 0], pts[i, 1]
+        valid = usable[i] and math.isfinite(px) and math.isfinite(py)
+        if not valid:
+            px, py = 0.0, 0.0
+        x = pose[0] + c * px - s * py
+        y = pose[1] + s * px + c * py
+        vx, vy = x - sensor[0], y - sensor[1]
+        vec[i, 0], vec[i, 1] = vx, vy
+        f = 1.0
+        d = math.hypot(vx, vy)
+        if no_ret[i] and d > clear_m:
+            f = clear_m / max(d, 1e-12)
+        q[i, 0], q[i, 1] = sensor[0] + vx * f, sensor[1] + vy * f
+        if not valid:
+            q[i, 0], q[i, 1] = sensor[0], sensor[1]
+        hits[i] = valid and not no_ret[i] and not free_only[i]
+    if depth > 0.0:
+        sine = _incidence_sine(q, vec, hits, min_sine)
+        for i in range(n):
+            if hits[i]:
+                f = depth / sine[i] / max(math.hypot(vec[i, 0], vec[i, 1]), 1e-9)
+                q[i, 0] += vec[i, 0] * f
+                q[i, 1] += vec[i, 1] * f
+    box = np.empty(4)
+    box[0], box[1], box[2], box[3] = sensor[0], sensor[1], sensor[0], sensor[1]
+    for i in range(n):
+        box[0], box[1] = min(box[0], q[i, 0]), min(box[1], q[i, 1])
+        box[2], box[3] = max(box[2], q[i, 0]), max(box[3], q[i, 1])
+    return q, sensor, hits, box
+
+
+@kernel
+def _window_vertices(sensor, q, hits, origin, res, c0, r0, shift):  # noqa: ANN001, ANN202
+    """``(poly, cells)`` of a scan's polygon on a grid with its lower-left corner at
+    ``origin`` (2,) [m] and cells of ``res`` [m] (numba kernel): ``poly`` (n + 1, 2) int32
+    vertices (``sensor`` (2,), then ``q`` (n, 2) [m]) as (column, row) of cell centres in the
+    window from column ``c0``, row ``r0`` on, with ``shift`` fractional bits (cv2's fixed
+    point); ``cells`` (M, 2) the continuous (column, row) of the ``hits`` (n,) in the whole
+    grid, the cell edges at integers."""
+    n = q.shape[0]
+    scale = float(1 << shift)
+    poly = np.empty((n + 1, 2), np.int32)
+    poly[0, 0] = np.int32(np.round(((sensor[0] - origin[0]) / res - c0 - 0.5) * scale))
+    poly[0, 1] = np.int32(np.round(((sensor[1] - origin[1]) / res - r0 - 0.5) * scale))
+    cells = np.empty((np.count_nonzero(hits), 2))
+    m = 0
+    for i in range(n):
+        cx, cy = (q[i, 0] - origin[0]) / res, (q[i, 1] - origin[1]) / res
+        poly[i + 1, 0] = np.int32(np.round((cx - c0 - 0.5) * scale))
+        poly[i + 1, 1] = np.int32(np.round((cy - r0 - 0.5) * scale))
+        if hits[i]:
+            cells[m, 0], cells[m, 1] = cx, cy
+            m += 1
+    return poly, cells
 
 
 def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
@@ -290,44 +373,27 @@ class LogOddsMapper:
         """
         pts = np.asarray(points_body_xy, dtype=float)
         n = pts.shape[0]
-        valid = np.isfinite(pts).all(axis=1)
-        if ranges_valid is not None:
-            valid &= np.asarray(ranges_valid, dtype=bool)
+        usable = np.ones(n, bool) if ranges_valid is None else np.asarray(ranges_valid, bool)
         no_ret = np.zeros(n, bool) if no_return_mask is None else np.asarray(no_return_mask, bool)
         free_only = (
             np.zeros(n, bool) if free_only_mask is None else np.asarray(free_only_mask, bool)
         )
-        pose = np.asarray(pose, dtype=float)
-        sensor = transform_points(pose, np.array([sensor_body_xy], dtype=float))[0]
-        q = transform_points(pose, np.where(valid[:, None], pts, 0.0))
-        # clip no-return beams to the clearing limit
-        vec = q - sensor
-        dist = np.hypot(vec[:, 0], vec[:, 1])
-        lim = self.config.no_return_clear_m
-        scale = np.where(no_ret & (dist > lim), lim / np.maximum(dist, 1e-12), 1.0)
-        q = sensor + vec * scale[:, None]
-        q = np.where(valid[:, None], q, sensor)  # invalid beams: polygon vertex at the sensor
-        hits = valid & ~no_ret & ~free_only
-        depth = self.config.hit_depth_m
-        if depth > 0.0:
-            # a wall hit marks (and the swept polygon reaches) the point this far beyond its
-            # endpoint: a surface on a cell boundary, or range noise around it, otherwise puts
-            # half the hits in the free cell in front of the wall and keeps it out of the sweep
-            # (a hit is not clipped: its beam from the sensor is ``vec``, of length ``dist``)
-            across = depth / _incidence_sine(q, vec, hits, 1.0 / self.config.hit_depth_max_factor)
-            q = q + vec * np.where(hits, across / np.maximum(dist, 1e-9), 0.0)[:, None]
-        lo = np.minimum(q.min(axis=0), sensor) - self.resolution
-        hi = np.maximum(q.max(axis=0), sensor) + self.resolution
+        cfg = self.config
+        res = self.resolution
+        q, sensor, hits, box = _scan_endpoints(
+            np.asarray(pose, dtype=float), pts, usable, no_ret, free_only,
+            np.asarray(sensor_body_xy, dtype=float), cfg.no_return_clear_m, cfg.hit_depth_m,
+            1.0 / cfg.hit_depth_max_factor,
+        )  # fmt: skip
+        lo, hi = box[:2] - res, box[2:] + res
         self._ensure(lo, hi)
 
         # local window of the grid covering the scan
-        c0, r0 = np.floor(self._to_cells(lo[None, :])[0]).astype(int)
-        c1, r1 = np.floor(self._to_cells(hi[None, :])[0]).astype(int) + 1
-        c0, r0 = max(c0, 0), max(r0, 0)
         h, w = self.log_odds.shape
+        c0, r0 = (max(int(v), 0) for v in np.floor((lo - self.origin) / res))
+        c1, r1 = (int(v) + 1 for v in np.floor((hi - self.origin) / res))
         c1, r1 = min(c1, w), min(r1, h)
-        poly = self._to_cells(np.vstack([sensor[None, :], q])) - np.array([c0, r0]) - 0.5
-        poly = np.round(poly * (1 << _SHIFT)).astype(np.int32)
+        poly, cells = _window_vertices(sensor, q, hits, self.origin, res, c0, r0, _SHIFT)
         mask = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
         cv2.fillPoly(mask, [poly], 1, lineType=cv2.LINE_8, shift=_SHIFT)
         # the polygon's edges between neighbouring wall hits run along the wall itself: keep
@@ -338,8 +404,6 @@ class LogOddsMapper:
         runs = _runs(hits)
         if runs:
             cv2.polylines(mask, [ends[a:b] for a, b in runs], False, 0, 1, cv2.LINE_8, _SHIFT)
-        cells = self._to_cells(q[hits])  # (M, 2) continuous (column, row) of the wall hits
-        cfg = self.config
         _apply_scan(
             self.log_odds, self.observed, self.moments if self.moments is not None else _NO_MOMENTS,
             self.moments is not None, mask, r0, c0, cells, float(self.resolution),
@@ -364,6 +428,18 @@ class LogOddsMapper:
             free_only_mask=kinds == FLOOR_CEILING,
             sensor_body_xy=sensor_body_xy,
         )
+
+    def copy(self) -> LogOddsMapper:
+        """An independent copy of the map (its grids, origin and update count; the config is
+        shared)."""
+        out = LogOddsMapper.__new__(LogOddsMapper)
+        out.config = self.config
+        out.origin = self.origin.copy()
+        out.log_odds = self.log_odds.copy()
+        out.observed = self.observed.copy()
+        out.moments = None if self.moments is None else self.moments.copy()
+        out.n_updates = self.n_updates
+        return out
 
     # ---------------------------------------------------------------- export
     def probability(self) -> np.ndarray:
@@ -428,6 +504,40 @@ class LogOddsMapper:
                 occ, mom, self.resolution, dmap.origin, cfg.plane_window, cfg.plane_max_flatness
             )
         return dmap
+
+
+class MapHistory:
+    """Copies of a map taken as scans go in, so that a rebuild from corrected poses can start
+    from the last copy before the first scan that moved instead of from an empty map.
+
+    A copy is taken after every ``every``-th scan. When more than ``max_copies`` are kept,
+    every second copy of the older half is dropped: the copies stay dense over the recent
+    scans, which an optimization moves most, and sparse over the old ones, in bounded memory.
+    """
+
+    def __init__(self, every: int = 50, max_copies: int = 24) -> None:
+        self.every = every  # [scans]
+        self.max_copies = max_copies
+        self._copies: list[tuple[int, LogOddsMapper]] = []  # (scans in it, the map)
+
+    def record(self, n_scans: int, mapper: LogOddsMapper) -> None:
+        """Keep a copy of ``mapper`` holding the first ``n_scans`` scans, if one is due."""
+        if n_scans % self.every:
+            return
+        self._copies.append((n_scans, mapper.copy()))
+        if len(self._copies) > self.max_copies:
+            half = len(self._copies) // 2
+            self._copies = self._copies[:half][1::2] + self._copies[half:]
+
+    def restore(self, n_scans: int) -> tuple[int, LogOddsMapper | None]:
+        """The latest copy holding at most the first ``n_scans`` scans: (its scan count, a
+        copy of it to go on from), or (0, None); later copies are dropped."""
+        while self._copies and self._copies[-1][0] > n_scans:
+            self._copies.pop()
+        if not self._copies:
+            return 0, None
+        n, mapper = self._copies[-1]
+        return n, mapper.copy()
 
 
 def surface_planes(

@@ -441,13 +441,13 @@ class SubmapSlam:
     def poses(self) -> np.ndarray:
         """(S, 3) every scan's pose in the output frame from the graph's node poses: scans
         between nodes keep their front-end motion relative to the node before them."""
-        out = np.empty((len(self.local), 3))
-        node_poses = np.array(self.graph.poses)
-        for k, pose in enumerate(self.local):
-            n = self.scan_node[k]
-            nl = self.local[self.node_scan[n]]
-            out[k] = compose(node_poses[self.node_ids[n]], relative_pose(nl, pose))
-        return out
+        if not self.local:
+            return np.empty((0, 3))
+        local = np.array(self.local)  # (S, 3)
+        node = np.array(self.scan_node)  # (S,) trajectory node of each scan
+        node_local = local[np.array(self.node_scan)[node]]
+        node_pose = np.array(self.graph.poses)[np.array(self.node_ids)[node]]
+        return compose(node_pose, relative_pose(node_local, local))
 
     def map_mapper(self, origin_xy: tuple[float, float], size_m: tuple[float, float]):
         """An empty LogOddsMapper for the output map: no wall-line moments (it is not matched
