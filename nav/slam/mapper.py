@@ -458,6 +458,17 @@ class LogOddsMapper:
         ``occupied_log_odds``)."""
         return self.log_odds > (self.config.occupied_log_odds if threshold is None else threshold)
 
+    def observed_window(self, margin_m: float) -> tuple[np.ndarray, float] | None:
+        """The square around the observed cells with ``margin_m`` [m] to spare: its centre
+        (2,) [m] and half-size [m] (for ``distance_map``); None if nothing is observed."""
+        rows = np.flatnonzero(self.observed.any(axis=1))
+        if rows.size == 0:
+            return None
+        cols = np.flatnonzero(self.observed.any(axis=0))
+        mid = np.array([(cols[0] + cols[-1] + 1) / 2, (rows[0] + rows[-1] + 1) / 2])
+        extent = max(cols[-1] - cols[0] + 1, rows[-1] - rows[0] + 1) * self.resolution
+        return self.origin + mid * self.resolution, 0.5 * extent + margin_m
+
     def distance_map(
         self,
         center_xy: np.ndarray | None = None,

@@ -410,6 +410,21 @@ def _gauss_newton_kernel(
     return x, y, th, acc, it
 
 
+@kernel
+def _candidate_scores(grid, base, ai, shift):  # noqa: ANN001, ANN202 (numba kernel)
+    """(M,) mean of the flat score ``grid`` over each candidate's points: candidate m has the
+    flat cell indices ``base[ai[m]]`` (``base`` (A, n)) shifted by ``shift[m]``."""
+    n = base.shape[1]
+    out = np.empty(ai.shape[0])
+    for m in range(ai.shape[0]):
+        row, sh = ai[m], shift[m]
+        acc = 0.0
+        for j in range(n):
+            acc += grid[base[row, j] + sh]
+        out[m] = acc / n
+    return out
+
+
 def correlative_search(
     dmap: DistanceMap,
     points: np.ndarray,
@@ -469,18 +484,17 @@ def correlative_search(
     # per-angle flat indices of the point cells at the prior translation in the padded grids;
     # a point off the map goes to the middle of the zero pad's corner, which no offset leaves
     n = points.shape[0]
-    base = np.empty((angles.size, n), dtype=np.intp)
     parked = (pad // 2) * wp + pad // 2
-    for k, a in enumerate(angles):
-        q = transform_points(np.array([prior[0], prior[1], a]), points)
-        c = np.floor(dmap.to_grid_coords(q)).astype(np.intp)
-        off_map = (c[:, 0] < 0) | (c[:, 0] >= w) | (c[:, 1] < 0) | (c[:, 1] >= h)
-        base[k] = np.where(off_map, parked, (c[:, 1] + pad) * wp + c[:, 0] + pad)
+    ca, sa = np.cos(angles)[:, None], np.sin(angles)[:, None]  # (A, 1)
+    px, py = points[None, :, 0], points[None, :, 1]
+    q = np.stack([ca * px - sa * py + prior[0], sa * px + ca * py + prior[1]], axis=-1)
+    c = np.floor(dmap.to_grid_coords(q.reshape(-1, 2))).astype(np.intp).reshape(-1, n, 2)
+    off_map = (c[..., 0] < 0) | (c[..., 0] >= w) | (c[..., 1] < 0) | (c[..., 1] >= h)
+    base = np.where(off_map, parked, (c[..., 1] + pad) * wp + c[..., 0] + pad)  # (A, n)
 
     def scores(level: int, ai: np.ndarray, off: np.ndarray) -> np.ndarray:
         """Mean level score of candidates (angle index ai (M,), cell offset off (M, 2))."""
-        idx = base[ai] + (off[:, 1] * wp + off[:, 0])[:, None]
-        return pyr[level][idx].sum(axis=1) / n
+        return _candidate_scores(pyr[level], base, ai, off[:, 1] * wp + off[:, 0])
 
     # root: every angle x every lattice offset, scored with the coarsest (max-pooled) grid
     ai = np.repeat(np.arange(angles.size), offs.shape[0])

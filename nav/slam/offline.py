@@ -112,24 +112,23 @@ class _Submap:
     def target(self, refresh_every: int = 1) -> DistanceMap:
         if self.dmap is None or (self.dirty and self.n_scans % refresh_every == 0):
             # a young submap matches against single hits, an older one against confirmed walls
+            # (cropped to the observed area: beyond it every cell is unknown and farther
+            # than the field's clip from any wall, as a point off the cropped map counts)
             young = self.n_scans < 3
-            self.dmap = self.mapper.distance_map(threshold=0.0 if young else None)
+            window = self.mapper.observed_window(self.mapper.config.distance_max_m)
+            centre, half = window if window else (None, None)
+            self.dmap = self.mapper.distance_map(centre, half, 0.0 if young else None)
             self.dirty = False
         return self.dmap
 
     def finish(self) -> None:
         """Freeze: keep the distance map cropped to the observed area, drop the log-odds."""
-        obs = self.mapper.observed
-        rows = np.nonzero(obs.any(axis=1))[0]
-        cols = np.nonzero(obs.any(axis=0))[0]
-        res = self.mapper.resolution
-        if rows.size == 0:
+        window = self.mapper.observed_window(1.0)
+        if window is None:
             self.center = self.anchor_local[:2].copy()
             self.dmap = self.mapper.distance_map()
         else:
-            mid = np.array([(cols[0] + cols[-1] + 1) / 2, (rows[0] + rows[-1] + 1) / 2])
-            self.center = self.mapper.origin + mid * res
-            half = 0.5 * max(cols[-1] - cols[0] + 1, rows[-1] - rows[0] + 1) * res + 1.0
+            self.center, half = window
             self.dmap = self.mapper.distance_map(self.center, half)
         self.finished = True
         self.dirty = False
