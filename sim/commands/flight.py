@@ -170,11 +170,17 @@ def execute(
     return 0
 
 
-def measure_mission_realtime_factor(map_name: str = "office", max_sim_s: float = 900.0) -> float:
+def measure_mission_realtime_factor(
+    map_name: str = "office", max_sim_s: float = 900.0, warmup_s: float = 15.0
+) -> float:
     """Simulated seconds per wall second of a whole explore mission (physics, sensors, EKF,
     SLAM, planning, control; headless) on a shipped floorplan: take-off, explore until no
     frontier is left, fly home and land, or ``max_sim_s`` [s]. The whole mission, because its
-    cost grows with the map (the office's first 60 s ran 2x faster than the whole of it)."""
+    cost grows with the map (the office's first 60 s ran 2x faster than the whole of it).
+
+    The first ``warmup_s`` [s] of the same mission run before, untimed: they compile the numba
+    kernels (once per install, cached on disk; 10-15 s of a first run), which is not the
+    mission's speed."""
     import time
 
     from sim.eval import default_start
@@ -183,6 +189,7 @@ def measure_mission_realtime_factor(map_name: str = "office", max_sim_s: float =
     start = default_start(map_file)
     cfg = load_config(None, {"localization": "slam"})
     configure_explore(cfg, None)
+    build_simulation(map_file, start, explore_task(), cfg).run(warmup_s)
     sim = build_simulation(map_file, start, explore_task(), cfg)
     wall0 = time.perf_counter()
     sim.run(max_sim_s)
