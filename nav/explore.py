@@ -276,11 +276,18 @@ class FrontierExplorer:
         cost = self._cost_to_go(cs, position_xy)
         reach = np.isfinite(cost)
         labels = labels[y0 : y0 + sub.height, x0 : x0 + sub.width]
+        # the reachable cells of each frontier, in row-major order, grouped by label
+        fy, fx = np.nonzero((labels > 0) & reach)
+        order = np.argsort(labels[fy, fx], kind="stable")
+        fy, fx = fy[order], fx[order]
+        lab = labels[fy, fx]
+        starts = np.searchsorted(lab, keep, side="left")
+        ends = np.searchsorted(lab, keep, side="right")
         views = self.n_viewpoints if self.strategy == "utility" else 0
         options: list[list[tuple[np.ndarray, float]]] = []  # per frontier: (goal, cost [m])
-        for k, fr in zip(keep, base, strict=True):
+        for a, b, fr in zip(starts, ends, base, strict=True):
             c = sub.world_to_grid(fr.centroid_xy)
-            cells = self._goal_cells(labels == k, reach, c, fr.size_cells, views, res)
+            cells = self._goal_cells((fy[a:b], fx[a:b]), reach, c, fr.size_cells, views, res)
             opts = [(sub.cell_to_world(np.array([x, y])), float(cost[y, x]) * res)
                     for x, y in cells]  # fmt: skip
             if opts and self._is_blacklisted(opts[0][0]):
@@ -334,7 +341,7 @@ class FrontierExplorer:
 
     def _goal_cells(
         self,
-        frontier: np.ndarray,
+        frontier: tuple[np.ndarray, np.ndarray],
         reach: np.ndarray,
         centroid: np.ndarray,
         size_cells: int,
@@ -342,15 +349,16 @@ class FrontierExplorer:
         res: float,
     ) -> list[tuple[int, int]]:
         """Candidate goal cells (column, row) of one frontier: the reachable cell nearest to
-        the ``centroid`` (2,) [grid coords] among the ``frontier`` (H, W) bool cells, else
-        within ``goal_search_m`` (none when farther than that plus half the frontier's
+        the ``centroid`` (2,) [grid coords] among the frontier's own reachable cells
+        ``frontier`` (rows (n,), columns (n,), in row-major order), else within
+        ``goal_search_m`` (none when farther than that plus half the frontier's
         ``size_cells``); then, for ``n_views`` > 0, the reachable cell nearest to the centroid
         in each of ``n_views`` angular sectors around it, within ``viewpoint_radius_m``.
         ``reach`` (H, W) bool marks the reachable configuration-space cells; ``res`` is the
         cell size [m]."""
         search = self.goal_search_m / res
         cx, cy = int(centroid[0]), int(centroid[1])
-        yy, xx = np.nonzero(frontier & reach)
+        yy, xx = frontier
         if yy.size == 0:
             yy, xx = _window_cells(reach, cx, cy, int(math.ceil(search)))
         d2 = (xx + 0.5 - centroid[0]) ** 2 + (yy + 0.5 - centroid[1]) ** 2
