@@ -263,7 +263,7 @@ def test_the_global_map_is_rebuilt_only_when_an_optimization_moves_its_scans() -
 def test_a_map_goes_on_from_its_history_as_if_built_whole() -> None:
     scans = [(np.array([0.1 * k, 0.05 * k, 0.02 * k]), *_box_scan(0.1 * k)) for k in range(12)]
     whole = LogOddsMapper(CFG)
-    history = MapHistory(every=4, max_copies=10)
+    history = MapHistory(every=4)
     for k, (pose, pts, kinds) in enumerate(scans):
         whole.update_kinds(pose, pts, kinds)
         history.record(k + 1, whole)
@@ -279,12 +279,12 @@ def test_a_map_goes_on_from_its_history_as_if_built_whole() -> None:
 
 
 def test_map_history_keeps_recent_copies_dense_and_old_ones_sparse() -> None:
-    history = MapHistory(every=1, max_copies=8)
     mapper = LogOddsMapper(CFG)
+    history = MapHistory(every=1, max_bytes=8 * mapper.nbytes)
     for n in range(1, 41):
         history.record(n, mapper)
     kept = [n for n, _ in history._copies]
-    assert len(kept) <= 8 and kept[-1] == 40
+    assert len(kept) <= 8 and history.nbytes <= history.max_bytes and kept[-1] == 40
     steps = np.diff(kept)
     assert steps[-1] == 1 and steps[0] > 1 and (np.diff(steps) <= 0).all()
 

@@ -441,6 +441,12 @@ class LogOddsMapper:
         out.n_updates = self.n_updates
         return out
 
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the grids [B]."""
+        grids = (self.log_odds, self.observed, self.moments)
+        return sum(g.nbytes for g in grids if g is not None)
+
     # ---------------------------------------------------------------- export
     def probability(self) -> np.ndarray:
         """(H, W) float32 occupancy probability, nan where never observed."""
@@ -521,14 +527,15 @@ class MapHistory:
     """Copies of a map taken as scans go in, so that a rebuild from corrected poses can start
     from the last copy before the first scan that moved instead of from an empty map.
 
-    A copy is taken after every ``every``-th scan. When more than ``max_copies`` are kept,
-    every second copy of the older half is dropped: the copies stay dense over the recent
-    scans, which an optimization moves most, and sparse over the old ones, in bounded memory.
+    A copy is taken after every ``every``-th scan. When the copies hold more than
+    ``max_bytes``, every second copy of the older half is dropped (the oldest one when only
+    two are left): the copies stay dense over the recent scans, which an optimization moves
+    most, and thin out over the old ones, within the memory budget.
     """
 
-    def __init__(self, every: int = 50, max_copies: int = 24) -> None:
+    def __init__(self, every: int = 50, max_bytes: int = 48 << 20) -> None:
         self.every = every  # [scans]
-        self.max_copies = max_copies
+        self.max_bytes = max_bytes  # [B]
         self._copies: list[tuple[int, LogOddsMapper]] = []  # (scans in it, the map)
 
     def record(self, n_scans: int, mapper: LogOddsMapper) -> None:
@@ -536,9 +543,15 @@ class MapHistory:
         if n_scans % self.every:
             return
         self._copies.append((n_scans, mapper.copy()))
-        if len(self._copies) > self.max_copies:
+        while len(self._copies) > 1 and self.nbytes > self.max_bytes:
             half = len(self._copies) // 2
-            self._copies = self._copies[:half][1::2] + self._copies[half:]
+            older = self._copies[:half][1::2] if half >= 2 else []
+            self._copies = older + self._copies[half:]
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the copies [B]."""
+        return sum(m.nbytes for _, m in self._copies)
 
     def restore(self, n_scans: int) -> tuple[int, LogOddsMapper | None]:
         """The latest copy holding at most the first ``n_scans`` scans: (its scan count, a
