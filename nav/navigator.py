@@ -159,6 +159,52 @@ def signed_surface_distance(grid: OccupancyGrid, max_distance_m: float = 1.0) ->
     return DistanceMap(signed.astype(np.float32), grid.resolution, grid.origin)
 
 
+class CompassDisturbanceGate:
+    """Passes the compass on as a heading prior only where the field is not distorted.
+
+    Indoors, steel and cables turn the horizontal field by tenths of a radian within metres,
+    and a reading turned by less than the filter's gate (a few hundredths) is accepted. As a
+    prior on the pose graph, every such reading pulls the map's heading. The SLAM's own
+    heading drifts slowly instead. So the offset ``o = wrap(compass - SLAM heading)`` at a
+    scan (the compass's headings since the previous scan averaged, against the SLAM's
+    predicted heading) is compared with its slow average ``o_slow`` (exponential, time
+    constant ``tau_s``; every offset updates it): the heading passes when
+    ``|o - o_slow| <= gate_rad``. A distortion moves ``o`` within a second of flight; the
+    drift it is meant to correct moves ``o_slow`` along.
+    """
+
+    def __init__(self, gate_rad: float = 0.01, tau_s: float = 20.0, max_age_s: float = 0.1):
+        self.gate_rad = gate_rad  # [rad]
+        self.tau_s = tau_s  # [s]
+        self.max_age_s = max_age_s  # [s] older headings are not averaged into a check
+        self._readings: list[tuple[float, float]] = []  # (stamp [s], heading [rad] unwrapped)
+        self._slow: float | None = None  # [rad] the offset's slow average
+        self._stamp: float | None = None  # [s] of the last check
+
+    def add(self, stamp: float, yaw: float) -> None:
+        """A compass heading [rad] at ``stamp`` [s]."""
+        ref = self._readings[0][1] if self._readings else float(yaw)
+        self._readings.append((float(stamp), ref + float(wrap_angle(yaw - ref))))
+
+    def check(self, stamp: float, slam_yaw: float) -> float | None:
+        """The mean heading [rad] read since the last check (within ``max_age_s`` of
+        ``stamp`` [s]) if it passes against the SLAM's heading ``slam_yaw`` [rad]; None when
+        it does not or none was read."""
+        fresh = [h for t, h in self._readings if abs(stamp - t) <= self.max_age_s]
+        self._readings = []
+        if not fresh:
+            return None
+        heading = float(wrap_angle(np.mean(fresh)))
+        offset = float(wrap_angle(heading - slam_yaw))
+        if self._slow is None or self._stamp is None:
+            self._slow = offset
+        else:
+            alpha = min(1.0, max(stamp - self._stamp, 0.0) / self.tau_s)
+            self._slow = float(wrap_angle(self._slow + alpha * wrap_angle(offset - self._slow)))
+        self._stamp = stamp
+        return heading if abs(wrap_angle(offset - self._slow)) <= self.gate_rad else None
+
+
 class SlamLocalizer:
     """Localization and mapping from an empty map: submap SLAM with loop closure.
 
@@ -231,9 +277,8 @@ class SlamLocalizer:
         # at 0.03 rad the median ATE fell from 28 to 17 cm and the heading error from 1.1 to
         # 0.5 deg, but 5 runs instead of 1 ended "estimator unhealthy" and 4 instead of 1
         # collided, so it is not on by default until that is understood
-        self.heading_max_age_s = 0.1  # [s] an older heading is not used for a scan
         self.heading_std: float | None = None  # [rad]
-        self._heading: tuple[float, float] | None = None  # (stamp, yaw)
+        self.heading_gate = CompassDisturbanceGate()
 
     def localize(
         self,
@@ -255,9 +300,10 @@ class SlamLocalizer:
             # mission lands, instead of a map growing to the diverged pose
             return None
         heading = None
-        std, latest = self.heading_std, self._heading
-        if std is not None and latest and abs(stamp - latest[0]) <= self.heading_max_age_s:
-            heading = (latest[1], std)
+        if self.heading_std is not None and self.slam.local and odom is not None:
+            predicted = self.slam.to_global(compose(self.slam.local[-1], odom))
+            yaw = self.heading_gate.check(stamp, float(predicted[2]))
+            heading = None if yaw is None else (yaw, self.heading_std)
         pose = self.slam.add_scan(stamp, points_xy, kinds, odom, heading)
         self._stamp = stamp
         rebuilt = self.slam.n_optimizations != self._optimizations and self._rebuild_map()
@@ -277,8 +323,9 @@ class SlamLocalizer:
         return self.heading_std is not None
 
     def add_heading(self, stamp: float, yaw: float) -> None:
-        """Keep the latest compass heading: the next scan's node gets it as a prior."""
-        self._heading = (float(stamp), float(yaw))
+        """A compass heading [rad] in the map frame: the headings read between two scans,
+        averaged, are the next scan's prior when its node needs one (``heading_gate``)."""
+        self.heading_gate.add(stamp, yaw)
 
     def map(self) -> OccupancyGrid:
         """The map built so far (refreshed every ``map_period_s``)."""

@@ -211,7 +211,8 @@ def test_slam_localizer_puts_compass_headings_on_its_nodes() -> None:
         pts, kinds = _box_scan(float(x))
         loc.localize(pts, kinds, np.array([x, 0.0, 0.0]), 0.1 * k, _motion_x(xs, k))
     g = loc.slam.graph
-    assert len(g.headings) == len(loc.slam.node_ids) >= 10
+    # every node but the first scan's (no motion, no predicted heading to check against)
+    assert len(g.headings) == len(loc.slam.node_ids) - 1 >= 10
     assert loc.slam.n_optimizations >= 2
     yaw = np.array(g.poses)[loc.slam.node_ids[-1], 2]
     w_h, w_e = 1.0 / loc.heading_std**2, 1.0 / loc.slam.config.local_sigma[2] ** 2
