@@ -194,7 +194,7 @@ class CompassDisturbanceGate:
         self._readings = []
         if not fresh:
             return None
-        heading = float(wrap_angle(np.mean(fresh)))
+        heading = float(wrap_angle(float(np.mean(fresh))))
         offset = float(wrap_angle(heading - slam_yaw))
         if self._slow is None or self._stamp is None:
             self._slow = offset
