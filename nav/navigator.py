@@ -168,9 +168,10 @@ class CompassDisturbanceGate:
     heading drifts slowly instead. So the offset ``o = wrap(compass - SLAM heading)`` at a
     scan (the compass's headings since the previous scan averaged, against the SLAM's
     predicted heading) is compared with its slow average ``o_slow`` (exponential, time
-    constant ``tau_s``; every offset updates it): the heading passes when
+    constant ``tau_s``, over the offsets that passed): the heading passes when
     ``|o - o_slow| <= gate_rad``. A distortion moves ``o`` within a second of flight; the
-    drift it is meant to correct moves ``o_slow`` along.
+    drift it is meant to correct moves ``o_slow`` along. After ``tau_s`` without a pass (a
+    loop closure turned the map, or a long stay in a distorted field) ``o_slow`` starts over.
     """
 
     def __init__(self, gate_rad: float = 0.01, tau_s: float = 20.0, max_age_s: float = 0.1):
@@ -179,7 +180,7 @@ class CompassDisturbanceGate:
         self.max_age_s = max_age_s  # [s] older headings are not averaged into a check
         self._readings: list[tuple[float, float]] = []  # (stamp [s], heading [rad] unwrapped)
         self._slow: float | None = None  # [rad] the offset's slow average
-        self._stamp: float | None = None  # [s] of the last check
+        self._passed = -math.inf  # [s] the last heading passed
 
     def add(self, stamp: float, yaw: float) -> None:
         """A compass heading [rad] at ``stamp`` [s]."""
@@ -196,13 +197,15 @@ class CompassDisturbanceGate:
             return None
         heading = float(wrap_angle(float(np.mean(fresh))))
         offset = float(wrap_angle(heading - slam_yaw))
-        if self._slow is None or self._stamp is None:
-            self._slow = offset
-        else:
-            alpha = min(1.0, max(stamp - self._stamp, 0.0) / self.tau_s)
-            self._slow = float(wrap_angle(self._slow + alpha * wrap_angle(offset - self._slow)))
-        self._stamp = stamp
-        return heading if abs(wrap_angle(offset - self._slow)) <= self.gate_rad else None
+        if self._slow is None or stamp - self._passed > self.tau_s:
+            self._slow = offset  # the first, or refused for longer than tau_s: start over
+        deviation = float(wrap_angle(offset - self._slow))
+        if abs(deviation) > self.gate_rad:
+            return None
+        alpha = min(1.0, max(stamp - self._passed, 0.0) / self.tau_s)
+        self._slow = float(wrap_angle(self._slow + alpha * deviation))
+        self._passed = stamp
+        return heading
 
 
 class SlamLocalizer:

@@ -88,3 +88,24 @@ def test_scans_with_nothing_in_range_keep_the_pose_stream_alive() -> None:
         results[ranges is not None] = (nav.estimate().healthy, nav.scans_unmatched, loc.motions)
     assert results[True][0] and results[True][1] >= 29 and results[True][2] == []
     assert not results[False][0]
+
+
+def test_compass_gate_passes_slow_drift_and_refuses_a_distortion() -> None:
+    from nav.navigator import CompassDisturbanceGate
+
+    gate = CompassDisturbanceGate(gate_rad=0.01, tau_s=20.0)
+    rng = np.random.default_rng(3)
+    passed = []
+    for k in range(600):  # 60 s of scans at 10 Hz
+        t = 0.1 * k
+        slam_yaw = 0.0001 * t  # the SLAM's heading drifts 0.34 deg a minute (lags by 2 mrad)
+        distortion = 0.1 if 300 <= k < 320 else 0.0  # 2 s in a distorted field
+        for j in range(5):  # 50 Hz compass, 0.008 rad noise, the map's true heading 0.5 rad
+            gate.add(t - 0.02 * j, 0.5 + distortion + 0.008 * rng.standard_normal())
+        passed.append(gate.check(t, slam_yaw + 0.5) is not None)
+    passed_arr = np.array(passed)
+    assert not passed_arr[300:320].any()  # the distortion is refused
+    assert passed_arr[:300].mean() > 0.95 and passed_arr[320:].mean() > 0.95  # the drift is not
+    assert gate.check(100.0, 0.0) is None  # nothing read since the last check
+    gate.add(0.0, 0.5)
+    assert gate.check(100.0, 0.5) is None  # too old
