@@ -609,44 +609,78 @@ def surface_planes(
     h, w = occupied.shape
     if not occupied.any():
         return np.full((h, w), -1, np.int32), np.zeros((5, 1), np.float32)
-    a = window // 2
     iy, ix = np.nonzero(occupied)
-    n_w = _window_sums(moments, iy, ix, a, float(resolution))
-    c0 = np.maximum(n_w[0], 1e-6)
-    mx, my = n_w[1] / c0, n_w[2] / c0
-    cxx = n_w[3] / c0 - mx * mx
-    cxy = n_w[4] / c0 - mx * my
-    cyy = n_w[5] / c0 - my * my
-    theta = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
-    half_tr = 0.5 * (cxx + cyy)
-    rad = np.sqrt(np.maximum(0.25 * (cxx - cyy) ** 2 + cxy**2, 0.0))
-    flat = (half_tr - rad) / np.maximum(half_tr + rad, 1e-12)
-    line = (c0 >= 3.0) & (flat <= max_flatness)
-    own = moments[:3, iy, ix].astype(np.float64)
-    nc = np.maximum(own[0], 1e-6)
-    own_x, own_y = own[1] / nc, own[2] / nc
-    px = np.where(line, mx, own_x)
-    py = np.where(line, my, own_y)
-    cx = origin[0] + (ix + 0.5) * resolution
-    cy = origin[1] + (iy + 0.5) * resolution
-    per_occ = np.stack(
-        [-np.sin(theta), np.cos(theta), cx + px, cy + py, np.where(line, 0.0, 1.0)]
-    ).astype(np.float32)  # (5, K)
+    n_w = _window_sums(moments, iy, ix, window // 2, float(resolution))
+    per_occ, line = _cell_planes(n_w, moments, iy, ix, origin[0], origin[1], resolution,
+                                 max_flatness)  # fmt: skip
     # a cell at the edge of a wall's band of endpoints sees a window cut off on one side
     # (centroid biased toward the band's interior side): take the line of the cell holding
     # its centroid instead, twice (a mean-shift toward the band's middle)
     index = np.full((h, w), -1, np.int32)
     index[iy, ix] = np.arange(iy.size, dtype=np.int32)
-    src_k = np.arange(iy.size)
-    for _ in range(2):
-        sx_ = np.floor((per_occ[2, src_k] - origin[0]) / resolution).astype(np.intp)
-        sy_ = np.floor((per_occ[3, src_k] - origin[1]) / resolution).astype(np.intp)
-        ok = (sx_ >= 0) & (sx_ < w) & (sy_ >= 0) & (sy_ < h)
-        nxt = np.where(ok, index[np.clip(sy_, 0, h - 1), np.clip(sx_, 0, w - 1)], -1)
-        move = line & (nxt >= 0)
-        move[move] &= line[nxt[move]]
-        src_k = np.where(move, nxt, src_k)
-    return index, per_occ[:, src_k]
+    src = _mean_shift(per_occ, line, index, np.float32(origin[0]), np.float32(origin[1]),
+                      np.float32(resolution), 2)  # fmt: skip
+    return index, per_occ[:, src]
+
+
+@kernel
+def _cell_planes(n_w, moments, iy, ix, ox, oy, res, max_flatness):  # noqa: ANN001, ANN202
+    """``(table (5, K) float32, line (K,) bool)`` of :func:`surface_planes` from the window
+    sums ``n_w`` (6, K) of the K occupied cells (iy, ix) and their own ``moments`` (numba
+    kernel): per cell the normal (x, y), the surface point (x, y) in W [m] (the window's mean
+    endpoint where it is a line, the cell's own mean endpoint elsewhere) and the tangent
+    weight (0 on a line, 1 elsewhere); ``line`` where the window holds at least 3 endpoints
+    and is flat (eigenvalue ratio at most ``max_flatness``)."""
+    k_n = iy.shape[0]
+    table = np.empty((5, k_n), np.float32)
+    line = np.empty(k_n, np.bool_)
+    for k in range(k_n):
+        c0 = max(n_w[0, k], 1e-6)
+        mx, my = n_w[1, k] / c0, n_w[2, k] / c0
+        cxx = n_w[3, k] / c0 - mx * mx
+        cxy = n_w[4, k] / c0 - mx * my
+        cyy = n_w[5, k] / c0 - my * my
+        theta = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
+        half_tr = 0.5 * (cxx + cyy)
+        d = cxx - cyy
+        rad = math.sqrt(max(0.25 * (d * d) + cxy * cxy, 0.0))
+        flat = (half_tr - rad) / max(half_tr + rad, 1e-12)
+        is_line = c0 >= 3.0 and flat <= max_flatness
+        r, c = iy[k], ix[k]
+        nc = max(float(moments[0, r, c]), 1e-6)
+        px = mx if is_line else float(moments[1, r, c]) / nc
+        py = my if is_line else float(moments[2, r, c]) / nc
+        table[0, k] = -math.sin(theta)
+        table[1, k] = math.cos(theta)
+        table[2, k] = ox + (c + 0.5) * res + px
+        table[3, k] = oy + (r + 0.5) * res + py
+        table[4, k] = 0.0 if is_line else 1.0
+        line[k] = is_line
+    return table, line
+
+
+@kernel
+def _mean_shift(table, line, index, ox, oy, res, steps):  # noqa: ANN001, ANN202 (numba)
+    """(K,) for each of the K cells of ``table`` (5, K) the cell whose line it takes after
+    ``steps`` moves to the cell holding its surface point (``index`` (H, W): the column of
+    each occupied cell, -1 elsewhere), moving only from a ``line`` cell to a ``line`` cell;
+    ``ox``, ``oy``, ``res`` float32 as the table (numba kernel)."""
+    h, w = index.shape
+    k_n = table.shape[1]
+    src = np.arange(k_n)
+    for _ in range(steps):
+        nxt_src = src.copy()
+        for k in range(k_n):
+            j = src[k]
+            sx = int(math.floor((table[2, j] - ox) / res))
+            sy = int(math.floor((table[3, j] - oy) / res))
+            if not line[k] or not (0 <= sx < w and 0 <= sy < h):
+                continue
+            nxt = index[sy, sx]
+            if nxt >= 0 and line[nxt]:
+                nxt_src[k] = nxt
+        src = nxt_src
+    return src
 
 
 @kernel
