@@ -579,18 +579,15 @@ class ErrorStateEkf:
                 if record:
                     c.skip(stamp, usable=False)
                 return False
-        PHt = self._P @ H.T
-        S = H @ PHt + R
-        S_inv = em.inv_small(S)
-        nis = float(y @ S_inv @ y)
+        S, K, nis = em.innovation(self._P, y, H, R)
         threshold = self._thresholds[y.shape[0]]
         # resting on the floor is known, not measured: never gated (after a touchdown the
         # prediction may be far off, and the gate would then refuse the one fix there is)
         accepted = bool(nis <= threshold) or sensor == "rest"
-        if record:
-            K = PHt @ S_inv if accepted else np.zeros((15, y.shape[0]))
         if accepted:
-            self._x, self._P, _ = em.update(x, self._P, y, H, R, PHt)
+            self._x, self._P, _ = em.update(x, self._P, y, H, R, K)
+        elif record:
+            K = np.zeros((15, y.shape[0]))
         if record:
             if accepted:
                 c.accepted += 1

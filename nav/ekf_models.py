@@ -15,8 +15,10 @@ Error state ``dx`` (15,): ``dp, dv, dtheta, dbg, dba`` with the true state
 ``x_t = x (+) dx``: ``p_t = p + dp``, ``v_t = v + dv``, ``q_t = q (x) Exp(dtheta)`` (local,
 body-frame attitude error, Solà 2017 sec. 5.3), ``bg_t = bg + dbg``, ``ba_t = ba + dba``.
 
-The hot path (:func:`predict`) works on Python floats and writes the few non-identity blocks of
-F into a fresh 15x15 array; it does not use scipy Rotation objects (too slow per call).
+The hot path (:func:`transition`, :func:`propagate_covariance`, :func:`innovation` and the
+update's :func:`_correct`) is compiled (:mod:`nav.jit`): it runs at the IMU rate and again for
+every step a late measurement replays, where numpy's per-call overhead on 15x15 arrays was
+most of its cost.
 """
 
 from __future__ import annotations
@@ -24,9 +26,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from filterpy.kalman import predict as kf_predict
 
 from nav.angles import wrap_angle
+from nav.jit import kernel
 
 # Slices of the error state.
 P_ = slice(0, 3)  # position error [m]
@@ -34,23 +36,6 @@ V_ = slice(3, 6)  # velocity error [m/s]
 TH_ = slice(6, 9)  # attitude error, body frame [rad]
 BG_ = slice(9, 12)  # gyro bias error [rad/s]
 BA_ = slice(12, 15)  # accel bias error [m/s^2]
-
-_ZERO15 = np.zeros(15)
-_EYE15 = np.eye(15)
-
-# Flat indices (row * 15 + col) of the entries of F that differ from the identity, in the order
-# predict() lists their values: F[3:6, 6:9], F[3:6, 12:15], F[6:9, 6:9] row by row, then the
-# dt entries F[0, 3], F[1, 4], F[2, 5] and the -dt entries F[6, 9], F[7, 10], F[8, 11].
-_F_IDX = np.array(
-    [(3 + r) * 15 + 6 + c for r in range(3) for c in range(3)]
-    + [(3 + r) * 15 + 12 + c for r in range(3) for c in range(3)]
-    + [(6 + r) * 15 + 6 + c for r in range(3) for c in range(3)]
-    + [3, 15 + 4, 30 + 5, 90 + 9, 105 + 10, 120 + 11],
-    dtype=np.intp,
-)
-# Flat indices of the attitude block G[6:9, 6:9] of the reset Jacobian, row by row.
-_G_IDX = np.array([(6 + r) * 15 + 6 + c for r in range(3) for c in range(3)], dtype=np.intp)
-
 
 # --------------------------------------------------------------------------- quaternions
 
@@ -126,6 +111,7 @@ def _normalized(q: np.ndarray) -> np.ndarray:
     return q / math.sqrt(float(q @ q))
 
 
+@kernel
 def _matrix_rows(x: float, y: float, z: float, w: float) -> tuple[tuple[float, ...], ...]:
     """Rows of the rotation matrix of [x, y, z, w] as float tuples (no numpy in the loop)."""
     xx, yy, zz = x * x, y * y, z * z
@@ -138,6 +124,7 @@ def _matrix_rows(x: float, y: float, z: float, w: float) -> tuple[tuple[float, .
     )
 
 
+@kernel
 def _qmul_f(
     ax: float, ay: float, az: float, aw: float, bx: float, by: float, bz: float, bw: float
 ) -> tuple[float, float, float, float]:
@@ -149,6 +136,7 @@ def _qmul_f(
     )
 
 
+@kernel
 def _exp_f(vx: float, vy: float, vz: float) -> tuple[float, float, float, float]:
     angle = math.sqrt(vx * vx + vy * vy + vz * vz)
     if angle < 1e-9:
@@ -213,7 +201,46 @@ def predict(
     Q: np.ndarray,
     gravity: float = 9.81,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Propagate the nominal state and the error covariance over one IMU interval.
+    """Propagate the nominal state and the error covariance over one IMU interval:
+    :func:`transition`, then ``P1 = F P0 F^T + Q`` (:func:`propagate_covariance`).
+
+    Parameters
+    ----------
+    x
+        (16,) nominal state at the start of the interval (layout in the module docstring).
+    P
+        (15, 15) error covariance at the start of the interval.
+    gyro0, accel0
+        (3,) IMU sample at the start of the interval, in B [rad/s], [m/s^2] (specific force).
+    gyro1, accel1
+        (3,) IMU sample at the end of the interval, in B.
+    dt
+        Interval length [s] (> 0).
+    Q
+        (15, 15) discrete process noise for ``dt`` (:func:`process_noise`).
+    gravity
+        Magnitude of gravity [m/s^2]; W z is up, so g = (0, 0, -gravity).
+
+    Returns
+    -------
+    x, P
+        (16,) nominal state and (15, 15) covariance at the end of the interval.
+    """
+    x1, F = transition(x, gyro0, accel0, gyro1, accel1, dt, gravity)
+    return x1, propagate_covariance(P, F, Q)
+
+
+@kernel
+def transition(
+    x: np.ndarray,
+    gyro0: np.ndarray,
+    accel0: np.ndarray,
+    gyro1: np.ndarray,
+    accel1: np.ndarray,
+    dt: float,
+    gravity: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The nominal state at the end of one IMU interval and the error-state transition ``F``.
 
     Nominal state (Solà eq. 260, trapezoidal in the two samples bounding the interval):
     with ``w = (w0 + w1)/2 - bg`` and ``f_k = R_k (a_k - ba)``::
@@ -232,109 +259,89 @@ def predict(
             | 0   0      0             I      0      |
             | 0   0      0             0      I      |
 
-    ``[a]x`` is the skew matrix of ``a``. The covariance is ``P1 = F P0 F^T + Q`` (filterpy's
-    ``kalman.predict`` on the zero-mean error state), ``Q`` from :func:`process_noise`.
-    The derivation: ``v_t' = R_t (a_m - ba_t) + g`` with ``R_t = R (I + [dtheta]x)`` and
-    ``ba_t = ba + dba`` gives ``dv' = -R [a_m - ba]x dtheta - R dba``; the attitude error
-    obeys ``dtheta' = -[w]x dtheta - dbg``, whose discrete transition is ``Exp(w dt)^T``.
+    ``[a]x`` is the skew matrix of ``a``. The derivation: ``v_t' = R_t (a_m - ba_t) + g`` with
+    ``R_t = R (I + [dtheta]x)`` and ``ba_t = ba + dba`` gives
+    ``dv' = -R [a_m - ba]x dtheta - R dba``; the attitude error obeys
+    ``dtheta' = -[w]x dtheta - dbg``, whose discrete transition is ``Exp(w dt)^T``.
 
-    Parameters
-    ----------
-    x
-        (16,) nominal state at the start of the interval (layout in the module docstring).
-    P
-        (15, 15) error covariance at the start of the interval.
-    gyro0, accel0
-        (3,) IMU sample at the start of the interval, in B [rad/s], [m/s^2] (specific force).
-    gyro1, accel1
-        (3,) IMU sample at the end of the interval, in B.
-    dt
-        Interval length [s] (> 0).
-    Q
-        (15, 15) discrete process noise for ``dt``.
-    gravity
-        Magnitude of gravity [m/s^2]; W z is up, so g = (0, 0, -gravity).
-
-    Returns
-    -------
-    x, P
-        (16,) nominal state and (15, 15) covariance at the end of the interval.
+    Arguments as :func:`predict` ((16,) ``x``, (3,) samples in B, ``dt`` [s], ``gravity``
+    [m/s^2]); returns the (16,) state and the (15, 15) ``F``. A compiled kernel (it runs at
+    the IMU rate and again for every step a late measurement replays).
     """
-    px, py, pz, vx, vy, vz, qx, qy, qz, qw, bgx, bgy, bgz, bax, bay, baz = x.tolist()
-    g0x, g0y, g0z = gyro0.tolist()
-    g1x, g1y, g1z = gyro1.tolist()
-    a0x, a0y, a0z = accel0.tolist()
-    a1x, a1y, a1z = accel1.tolist()
+    bgx, bgy, bgz, bax, bay, baz = x[10], x[11], x[12], x[13], x[14], x[15]
+    qx, qy, qz, qw = x[6], x[7], x[8], x[9]
     # bias-corrected mean rate and per-sample specific forces (body)
-    wx = 0.5 * (g0x + g1x) - bgx
-    wy = 0.5 * (g0y + g1y) - bgy
-    wz = 0.5 * (g0z + g1z) - bgz
-    f0x, f0y, f0z = a0x - bax, a0y - bay, a0z - baz
-    f1x, f1y, f1z = a1x - bax, a1y - bay, a1z - baz
+    wx = 0.5 * (gyro0[0] + gyro1[0]) - bgx
+    wy = 0.5 * (gyro0[1] + gyro1[1]) - bgy
+    wz = 0.5 * (gyro0[2] + gyro1[2]) - bgz
+    f0x, f0y, f0z = accel0[0] - bax, accel0[1] - bay, accel0[2] - baz
+    f1x, f1y, f1z = accel1[0] - bax, accel1[1] - bay, accel1[2] - baz
     # attitude: q1 = q0 (x) Exp(w dt)
-    dq = _exp_f(wx * dt, wy * dt, wz * dt)
-    nx, ny, nz, nw = _qmul_f(qx, qy, qz, qw, *dq)
+    ex, ey, ez, ew = _exp_f(wx * dt, wy * dt, wz * dt)
+    nx, ny, nz, nw = _qmul_f(qx, qy, qz, qw, ex, ey, ez, ew)
     inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
     nx, ny, nz, nw = nx * inv, ny * inv, nz * inv, nw * inv
-    r0 = _matrix_rows(qx, qy, qz, qw)
-    r1 = _matrix_rows(nx, ny, nz, nw)
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r0
-    (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = r1
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _matrix_rows(qx, qy, qz, qw)
+    (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = _matrix_rows(nx, ny, nz, nw)
     awx = 0.5 * (r00 * f0x + r01 * f0y + r02 * f0z + s00 * f1x + s01 * f1y + s02 * f1z)
     awy = 0.5 * (r10 * f0x + r11 * f0y + r12 * f0z + s10 * f1x + s11 * f1y + s12 * f1z)
     awz = 0.5 * (r20 * f0x + r21 * f0y + r22 * f0z + s20 * f1x + s21 * f1y + s22 * f1z) - gravity
     hdt2 = 0.5 * dt * dt
-    x1 = np.array(
-        [
-            px + vx * dt + awx * hdt2,
-            py + vy * dt + awy * hdt2,
-            pz + vz * dt + awz * hdt2,
-            vx + awx * dt,
-            vy + awy * dt,
-            vz + awz * dt,
-            nx,
-            ny,
-            nz,
-            nw,
-            bgx,
-            bgy,
-            bgz,
-            bax,
-            bay,
-            baz,
-        ]
-    )
+    x1 = x.copy()
+    x1[0] = x[0] + x[3] * dt + awx * hdt2
+    x1[1] = x[1] + x[4] * dt + awy * hdt2
+    x1[2] = x[2] + x[5] * dt + awz * hdt2
+    x1[3] = x[3] + awx * dt
+    x1[4] = x[4] + awy * dt
+    x1[5] = x[5] + awz * dt
+    x1[6], x1[7], x1[8], x1[9] = nx, ny, nz, nw
     # error-state transition F
     ax_ = 0.5 * (f0x + f1x)
     ay_ = 0.5 * (f0y + f1y)
     az_ = 0.5 * (f0z + f1z)
-    # columns of R0 [a]x: c0 = az R[:,1] - ay R[:,2], c1 = ax R[:,2] - az R[:,0],
-    # c2 = ay R[:,0] - ax R[:,1]; the block is -R0 [a]x dt
     m = -dt
-    # Exp(w dt)^T: transpose of the rotation matrix of dq
-    (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = _matrix_rows(*dq)
-    F = _EYE15.copy()
-    F.put(
-        _F_IDX,
-        (
-            # F[3:6, 6:9] = -R0 [a]x dt
-            m * (az_ * r01 - ay_ * r02), m * (ax_ * r02 - az_ * r00), m * (ay_ * r00 - ax_ * r01),
-            m * (az_ * r11 - ay_ * r12), m * (ax_ * r12 - az_ * r10), m * (ay_ * r10 - ax_ * r11),
-            m * (az_ * r21 - ay_ * r22), m * (ax_ * r22 - az_ * r20), m * (ay_ * r20 - ax_ * r21),
-            # F[3:6, 12:15] = -R0 dt
-            m * r00, m * r01, m * r02,
-            m * r10, m * r11, m * r12,
-            m * r20, m * r21, m * r22,
-            # F[6:9, 6:9] = Exp(w dt)^T
-            e00, e10, e20,
-            e01, e11, e21,
-            e02, e12, e22,
-            # I dt (position from velocity), -I dt (attitude from gyro bias)
-            dt, dt, dt, m, m, m,
-        ),
-    )  # fmt: skip
-    _, P1 = kf_predict(_ZERO15, P, F, Q)
-    return x1, P1
+    F = np.eye(15)
+    # F[3:6, 6:9] = -R0 [a]x dt: the columns of R0 [a]x are az R[:,1] - ay R[:,2],
+    # ax R[:,2] - az R[:,0], ay R[:,0] - ax R[:,1]
+    rows = ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22))
+    for i in range(3):
+        c0, c1, c2 = rows[i]
+        F[3 + i, 6] = m * (az_ * c1 - ay_ * c2)
+        F[3 + i, 7] = m * (ax_ * c2 - az_ * c0)
+        F[3 + i, 8] = m * (ay_ * c0 - ax_ * c1)
+        # F[3:6, 12:15] = -R0 dt
+        F[3 + i, 12], F[3 + i, 13], F[3 + i, 14] = m * c0, m * c1, m * c2
+    # F[6:9, 6:9] = Exp(w dt)^T
+    e = _matrix_rows(ex, ey, ez, ew)
+    for i in range(3):
+        for j in range(3):
+            F[6 + i, 6 + j] = e[j][i]
+        F[i, 3 + i] = dt  # position from velocity
+        F[6 + i, 9 + i] = m  # attitude from gyro bias
+    return x1, F
+
+
+@kernel
+def propagate_covariance(P: np.ndarray, F: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """``F P F^T + Q`` (filterpy's ``kalman.predict(0, P, F, Q)`` on the zero-mean error
+    state) of (15, 15) arrays, skipping F's zeros (45 of its 225 entries are not): a compiled
+    kernel, 15x fewer operations than the dense products and no per-call overhead."""
+    n = P.shape[0]
+    FP = np.zeros((n, n))
+    for i in range(n):
+        for k in range(n):
+            f = F[i, k]
+            if f != 0.0:
+                for j in range(n):
+                    FP[i, j] += f * P[k, j]
+    out = Q.copy()
+    for j in range(n):
+        for k in range(n):
+            f = F[j, k]
+            if f != 0.0:
+                for i in range(n):
+                    out[i, j] += FP[i, k] * f
+    return out
 
 
 # --------------------------------------------------------------------------- update core
@@ -350,62 +357,33 @@ def inject_error(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     dx
         (15,) error-state mean (dp [m], dv [m/s], dtheta [rad] in B, dbg [rad/s], dba [m/s^2]).
     """
+    return _inject(np.asarray(x, dtype=float), np.asarray(dx, dtype=float))
+
+
+@kernel
+def _inject(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """:func:`inject_error`, compiled."""
     out = x.copy()
     out[0:6] += dx[0:6]
-    # q (x) Exp(dtheta) on floats: the arithmetic of quat_multiply / quat_from_rotvec
-    vx, vy, vz = dx[6:9].tolist()
+    vx, vy, vz = dx[6], dx[7], dx[8]
     angle = math.sqrt(vx * vx + vy * vy + vz * vz)
-    if angle < 1e-9:
-        dq = _normalized(np.array([0.5 * vx, 0.5 * vy, 0.5 * vz, 1.0])).tolist()
+    if angle < 1e-9:  # Exp to first order, normalized
+        s, c = 0.5, 1.0
     else:
-        sa = math.sin(0.5 * angle) / angle
-        dq = [sa * vx, sa * vy, sa * vz, math.cos(0.5 * angle)]
-    out[6:10] = _normalized(np.array(_qmul_f(*x[6:10].tolist(), *dq)))
+        s, c = math.sin(0.5 * angle) / angle, math.cos(0.5 * angle)
+    nx, ny, nz, nw = _qmul_f(x[6], x[7], x[8], x[9], s * vx, s * vy, s * vz, c)
+    inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
+    out[6], out[7], out[8], out[9] = nx * inv, ny * inv, nz * inv, nw * inv
     out[10:16] += dx[9:15]
     return out
 
 
-def reset_covariance(P: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
-    """Covariance after the error reset, ``G P G^T`` (Solà eq. 285-287).
-
-    After injecting ``dtheta`` the new error is ``dtheta+ = dtheta - dtheta_hat``, measured in
-    the new body frame; to first order its Jacobian is ``G_theta = I - [dtheta_hat / 2]x`` and
-    ``G`` is the identity elsewhere.
-
-    Parameters
-    ----------
-    P
-        (15, 15) covariance after the update.
-    dtheta
-        (3,) injected attitude correction [rad].
-    """
-    tx, ty, tz = dtheta[0:3].tolist()
-    hx, hy, hz = 0.5 * tx, 0.5 * ty, 0.5 * tz
-    G = _EYE15.copy()
-    G.put(_G_IDX, (1.0, hz, -hy, -hz, 1.0, hx, hy, -hx, 1.0))
-    return G @ P @ G.T
-
-
-def inv_small(S: np.ndarray) -> np.ndarray:
-    """Inverse of an (m, m) innovation covariance; ``1 / S`` for m = 1 (LAPACK's inverse of a
-    1x1 matrix is that one division, so the result is the same, without the call's overhead).
-    """
-    if S.shape == (1, 1):
-        return 1.0 / S
-    return np.linalg.inv(S)
-
-
-def kalman_correction(
-    P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray, PHt: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Kalman correction of a zero-mean error state: ``(dx, P+)``.
-
-    Filterpy's ``kalman.update(0, P, y, R, H)`` written out, product for product::
-
-        S  = (H P) H^T + R
-        K  = (P H^T) S^-1
-        dx = 0 + K y
-        P+ = ((I - K H) P) (I - K H)^T + (K R) K^T        (Joseph form)
+@kernel
+def innovation(
+    P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The gate's and the update's shared part: ``S = H P H^T + R``, the gain
+    ``K = P H^T S^-1`` and ``NIS = y^T S^-1 y``.
 
     Parameters
     ----------
@@ -417,17 +395,39 @@ def kalman_correction(
         (m, 15) measurement Jacobian.
     R
         (m, m) measurement noise.
-    PHt
-        (15, m) ``P @ H.T`` if the caller has it already (the gate computes it).
+
+    Returns
+    -------
+    S, K, nis
+        (m, m) innovation covariance, (15, m) gain, the normalized innovation squared.
     """
-    if PHt is None:
-        PHt = P @ H.T
-    S = (H @ P) @ H.T + R
-    K = PHt @ inv_small(S)
-    dx = _ZERO15 + K @ y
-    I_KH = _EYE15 - K @ H
-    P1 = (I_KH @ P) @ I_KH.T + (K @ R) @ K.T
-    return dx, P1
+    n, m = P.shape[0], y.shape[0]
+    PHt = np.zeros((n, m))
+    for i in range(n):
+        for k in range(n):
+            p = P[i, k]
+            for a in range(m):
+                PHt[i, a] += p * H[a, k]
+    S = R.copy()
+    for a in range(m):
+        for b in range(m):
+            for k in range(n):
+                S[a, b] += H[a, k] * PHt[k, b]
+    if m == 1:  # the scalar compass/altimeter updates: one division
+        S_inv = np.empty((1, 1))
+        S_inv[0, 0] = 1.0 / S[0, 0]
+    else:
+        S_inv = np.linalg.inv(S)
+    K = np.zeros((n, m))
+    for i in range(n):
+        for a in range(m):
+            for b in range(m):
+                K[i, a] += PHt[i, b] * S_inv[b, a]
+    nis = 0.0
+    for a in range(m):
+        for b in range(m):
+            nis += y[a] * S_inv[a, b] * y[b]
+    return S, K, nis
 
 
 def update(
@@ -436,17 +436,19 @@ def update(
     y: np.ndarray,
     H: np.ndarray,
     R: np.ndarray,
-    PHt: np.ndarray | None = None,
+    K: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Error-state Kalman update, injection and reset.
 
     The error state has zero mean before the update, so the Kalman correction is filterpy's
     ``kalman.update(0, P, y, R, H)`` with the innovation ``y = z - h(x)`` as the measurement:
-    ``S = (H P) H^T + R``, ``K = (P H^T) S^-1``, ``dx = K y`` and the Joseph form
-    ``P+ = (I - K H) P (I - K H)^T + K R K^T`` (:func:`kalman_correction`: the same products in
-    the same order, without filterpy's per-call overhead). Then ``x (+) dx``
-    (:func:`inject_error`) and the reset ``G P+ G^T`` (:func:`reset_covariance`), which
-    filterpy does not know about.
+    ``K = P H^T S^-1`` (:func:`innovation`), ``dx = K y`` and the Joseph form
+    ``P+ = (I - K H) P (I - K H)^T + K R K^T``. Then ``x (+) dx`` (:func:`inject_error`) and
+    the reset ``G P+ G^T`` (Solà eq. 285-287), which filterpy does not know about: after
+    injecting ``dtheta`` the new error is ``dtheta - dtheta_hat`` in the new body frame, and to
+    first order ``G_theta = I - [dtheta_hat / 2]x``, the identity elsewhere. Compiled
+    (:func:`_correct`): at the IMU rate of the compass, the altimeter and the replays the
+    numpy version's per-call overhead was most of its 40 us.
 
     Parameters
     ----------
@@ -460,18 +462,51 @@ def update(
         (m, 15) Jacobian of the measurement w.r.t. the error state.
     R
         (m, m) measurement noise covariance.
-    PHt
-        (15, m) ``P @ H.T`` if already computed (by the gate).
+    K
+        (15, m) gain if already computed (by the gate, :func:`innovation`).
 
     Returns
     -------
     x, P, dx
         Corrected (16,) state, (15, 15) covariance and the (15,) applied correction.
     """
-    dx, P1 = kalman_correction(P, y, H, R, PHt)
-    x1 = inject_error(x, dx)
-    P1 = reset_covariance(P1, dx[TH_])
-    return x1, 0.5 * (P1 + P1.T), dx
+    if K is None:
+        K = innovation(P, y, H, R)[1]
+    return _correct(x, P, y, H, R, K)
+
+
+@kernel
+def _correct(
+    x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray, K: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`update` with its gain. The Joseph product is evaluated in factors of the
+    measurement's size m: ``M = (I - K H) P = P - K (H P)``, then
+    ``M (I - K H)^T = M - (M H^T) K^T``, plus ``(K R) K^T``."""
+    n, m = P.shape[0], y.shape[0]
+    dx = K @ y
+    HP = H @ P
+    M = P - K @ HP
+    MHt = M @ np.ascontiguousarray(H.T)
+    KR = K @ R
+    P1 = M.copy()
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for a in range(m):
+                s += KR[i, a] * K[j, a] - MHt[i, a] * K[j, a]
+            P1[i, j] += s
+    # reset: rows 6:9 by G_theta, then columns 6:9 by G_theta^T
+    hx, hy, hz = 0.5 * dx[6], 0.5 * dx[7], 0.5 * dx[8]
+    G = ((1.0, hz, -hy), (-hz, 1.0, hx), (hy, -hx, 1.0))
+    rows = P1[6:9, :].copy()
+    for r in range(3):
+        for j in range(n):
+            P1[6 + r, j] = G[r][0] * rows[0, j] + G[r][1] * rows[1, j] + G[r][2] * rows[2, j]
+    cols = P1[:, 6:9].copy()
+    for i in range(n):
+        for r in range(3):
+            P1[i, 6 + r] = cols[i, 0] * G[r][0] + cols[i, 1] * G[r][1] + cols[i, 2] * G[r][2]
+    return _inject(x, dx), 0.5 * (P1 + P1.T), dx
 
 
 # --------------------------------------------------------------------------- measurement models

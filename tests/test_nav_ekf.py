@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
 from scipy.spatial.transform import Rotation
 from test_nav_ekf_consistency import (
@@ -76,29 +77,50 @@ def _numeric_jacobian(fn, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
     return np.array(cols).T
 
 
-def test_transition_matrix_matches_finite_differences(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_transition_matrix_matches_finite_differences() -> None:
     x = _state()
     g0, a0 = np.array([0.3, -0.5, 0.8]), np.array([1.0, -0.5, 9.5])
     g1, a1 = g0 + 0.1, a0 + 0.2
     dt, Q = 0.005, np.zeros((15, 15))
-    captured = {}
-    real_predict = em.kf_predict
-
-    def spy(x0, P, F, Qm):
-        captured["F"] = F.copy()
-        return real_predict(x0, P, F, Qm)
-
-    monkeypatch.setattr(em, "kf_predict", spy)
-    x1, _ = em.predict(x, np.eye(15), g0, a0, g1, a1, dt, Q)
+    x1, F = em.transition(x, g0, a0, g1, a1, dt, 9.81)
+    np.testing.assert_array_equal(em.predict(x, np.eye(15), g0, a0, g1, a1, dt, Q)[0], x1)
 
     def propagated_error(xp: np.ndarray) -> np.ndarray:
         return em.state_error(em.predict(xp, np.eye(15), g0, a0, g1, a1, dt, Q)[0], x1)
 
     numeric = _numeric_jacobian(propagated_error, x)
     # F is first order in dt: the dt^2 terms (dp/dtheta, dv/dbg, ...) are left out
-    np.testing.assert_allclose(captured["F"], numeric, atol=3.0 * dt * dt * 10.0)
+    np.testing.assert_allclose(F, numeric, atol=3.0 * dt * dt * 10.0)
     # the dominant coupling (g dt ~ 0.05) agrees to 0.2 %
-    np.testing.assert_allclose(captured["F"][3:6, 6:9], numeric[3:6, 6:9], atol=1e-4)
+    np.testing.assert_allclose(F[3:6, 6:9], numeric[3:6, 6:9], atol=1e-4)
+
+
+def test_compiled_covariance_steps_match_filterpy() -> None:
+    x = _state()
+    A = RNG.normal(0.0, 0.1, (15, 15))
+    P = A @ A.T + initial_covariance()
+    Q = em.process_noise(0.005, 2e-3, 3e-2, 1e-5, 1e-4)
+    g0, a0 = np.array([0.3, -0.5, 0.8]), np.array([1.0, -0.5, 9.5])
+    _, F = em.transition(x, g0, a0, g0 + 0.1, a0 + 0.2, 0.005, 9.81)
+    _, P_filterpy = kf_predict(np.zeros(15), P, F, Q)
+    np.testing.assert_allclose(em.propagate_covariance(P, F, Q), P_filterpy, rtol=1e-13)
+    # the gate's S, K and NIS, and the Joseph update of every measurement size
+    for m in (1, 2, 3, 4):
+        H = RNG.normal(0.0, 1.0, (m, 15))
+        R = np.diag(RNG.uniform(0.01, 0.1, m))
+        y = RNG.normal(0.0, 0.1, m)
+        S, K, nis = em.innovation(P, y, H, R)
+        S_ref = H @ P @ H.T + R
+        np.testing.assert_allclose(S, S_ref, rtol=1e-13)
+        np.testing.assert_allclose(K, P @ H.T @ np.linalg.inv(S_ref), rtol=1e-10)
+        assert nis == pytest.approx(y @ np.linalg.solve(S_ref, y), rel=1e-12)
+        x1, P1, dx = em.update(x, P, y, H, R, K)
+        dx_ref, P_joseph = kf_update(np.zeros(15), P, y, R, H)
+        np.testing.assert_allclose(dx, dx_ref, rtol=1e-10, atol=1e-15)
+        G = np.eye(15)
+        G[6:9, 6:9] -= 0.5 * np.array([[0, -dx[8], dx[7]], [dx[8], 0, -dx[6]], [-dx[7], dx[6], 0]])
+        np.testing.assert_allclose(P1, G @ P_joseph @ G.T, rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(em.state_error(x1, x), dx, atol=1e-12)
 
 
 def test_measurement_jacobians_match_finite_differences() -> None:
