@@ -16,6 +16,7 @@ import traceback
 from collections.abc import Sequence
 
 from maps.errors import BadInputError, MissionError
+from sim.runner import use_one_core
 
 COMMANDS = [
     "sim.commands.paper",
@@ -52,6 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``quadnav`` console script; returns the process exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    use_one_core()
     try:
         return int(args.func(args) or 0)
     except BadInputError as exc:

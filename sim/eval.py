@@ -46,6 +46,7 @@ from nav.planning import ConfigurationSpace, grid_shortest_path
 from sim.faults import FaultSpec, parse_faults
 from sim.output import check_output_dir, staged_output_dir, staged_output_file
 from sim.run_outputs import json_safe
+from sim.runner import use_one_core
 from sim.scenario import ScenarioConfig, load_config
 
 MISSIONS = ("fly", "goto", "explore")
@@ -326,8 +327,10 @@ def _run_into(spec: RunSpec, result: RunResult) -> None:
 
 # --------------------------------------------------------------------------------- the batch
 def _worker_init() -> None:
-    """Workers leave Ctrl-C to the parent (which stops them), so none prints a traceback."""
+    """Workers leave Ctrl-C to the parent (which stops them), so none prints a traceback;
+    each runs on one core (:func:`sim.runner.use_one_core`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    use_one_core()
 
 
 def plan_runs(
