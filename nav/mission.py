@@ -178,15 +178,26 @@ class _PlanningTask:
 
     def free_distance(self, start_xy: np.ndarray, end_xy: np.ndarray) -> float:
         """How far [m] the straight line from ``start_xy`` toward ``end_xy`` (world (2,) [m])
-        stays in the free space paths are planned in (the latest map, the safety margin): its
-        length when all of it does, 0 when the start does not, else up to the first blocked
-        cell (sampled at a fifth of a cell). Without a map, the whole length."""
+        stays in the free space paths are planned in (the latest map, the safety margin; from
+        a start inside that margin, the thinner check margin's): its length when all of it
+        does, 0 when the start is not free, else up to the first blocked cell (sampled at a
+        fifth of a cell). Without a map, the whole length.
+
+        The check margin from inside the safety margin, because that is where a path turns
+        blocked (a map update moves a wall by a cell or two, the position loop overshoots a
+        corner): flying at 1 m/s along a wall 0.40 m away, a braking line of 0 started the
+        new path where the vehicle was, at speed, and its first leg (out of the margin,
+        backwards) was flown as a reversal that swung the vehicle into the wall (office
+        explore, seed 12, 0.10.0 before this)."""
         a, b = np.asarray(start_xy, dtype=float)[:2], np.asarray(end_xy, dtype=float)[:2]
         length = float(np.hypot(*(b - a)))
         if self._grid is None or length == 0.0:
             return length
         cfg = self.planning
-        cs, g = window_cspace(self._grid, np.array([a, b]), cfg.robot_radius_m, cfg.margin_m)
+        for margin in (cfg.margin_m, cfg.check_margin_m):
+            cs, g = window_cspace(self._grid, np.array([a, b]), cfg.robot_radius_m, margin)
+            if cs.grid_point_free(float(g[0, 0]), float(g[0, 1])):
+                break
         n = int(math.ceil(5.0 * length / self._grid.resolution)) + 1
         pts = np.floor(g[0] + np.linspace(0.0, 1.0, n)[:, None] * (g[1] - g[0])).astype(int)
         blocked = np.flatnonzero(~cs.cells_free(pts[:, 0], pts[:, 1]))

@@ -281,7 +281,12 @@ def test_the_braking_line_ends_where_the_planned_free_space_does() -> None:
     free = task.free_distance(np.array([1.5, 1.5]), np.array([4.0, 1.5]))
     assert free == pytest.approx(2.95 - clearance - 1.5, abs=0.06)
     assert task.free_distance(np.array([1.5, 1.5]), np.array([2.0, 1.5])) == 0.5  # all free
-    assert task.free_distance(np.array([2.8, 1.5]), np.array([2.0, 1.5])) == 0.0  # in the margin
+    assert task.free_distance(np.array([2.8, 1.5]), np.array([2.0, 1.5])) == 0.0  # too close
+    # 0.40 m from the wall: inside the safety margin (0.45 m), outside the check margin
+    # (0.35 m): along the wall the line is measured in the check margin's free space
+    along = task.free_distance(np.array([2.55, 1.5]), np.array([2.55, 2.0]))
+    assert along == pytest.approx(0.5)
+    assert task.free_distance(np.array([2.55, 1.5]), np.array([3.0, 1.5])) < 0.06  # toward it
     # flying east at 1 m/s: the braking line (0.5 m) whole, cut at the margin, or none
     m = Mission(task, MissionConfig())
     est = StateEstimate(0.0, np.array([1.4, 1.5, 1.0]), np.array([1.0, 0.0, 0.0]),
