@@ -261,11 +261,14 @@ class SlamLocalizer:
         self._grid: OccupancyGrid | None = None
         self._grid_stamp = -math.inf
         self._stamp = 0.0
-        # the global map (planned on, and after landing the map of record) takes a scan every
-        # 0.1 s at most: a 40 Hz scanner's every scan cost 4x the mapping for no gain, and
-        # each rebuild after a loop closure grew with all of them (the UTM-30LX warehouse
-        # explore had not reached 300 simulated s after 45 min of CPU)
-        self.map_insert_period_s = 0.1  # [s]
+        # the global map takes a scan every map_insert_period_s at most: in flight (it is
+        # planned on) every 0.2 s, after landing (the map of record, built whole) every 0.1 s.
+        # A 40 Hz scanner's every scan cost 4x the mapping for no gain, and each rebuild after
+        # a loop closure grew with all of them (the UTM-30LX warehouse explore had not reached
+        # 300 simulated s after 45 min of CPU); at 10 Hz the in-flight inserts and rebuilds
+        # took 8 % of an office explore at 0.1 s
+        self.map_insert_period_s = 0.2  # [s]
+        self.record_insert_period_s = 0.1  # [s]
         self._inserted_stamp = -math.inf
         self._history = MapHistory()  # copies of the global map for partial rebuilds
         # after a pose-graph optimization the global map is rebuilt only when one of its scans
@@ -276,10 +279,11 @@ class SlamLocalizer:
         self._map_scans: list[int] = []  # indices of the scans in the global map ...
         self._map_poses: list[np.ndarray] = []  # ... and the (3,) poses they went in at
         # the compass's own heading as a prior on each pose-graph node, with this std per
-        # node (None: off, the default). Measured over 20 warehouse explores (docs/slam.md):
-        # at 0.03 rad the median ATE fell from 28 to 17 cm and the heading error from 1.1 to
-        # 0.5 deg, but 5 runs instead of 1 ended "estimator unhealthy" and 4 instead of 1
-        # collided, so it is not on by default until that is understood
+        # node (None: off, the default), through the disturbance gate. At 0.03 rad 20
+        # warehouse explores mapped better (precision / recall 0.89 / 0.92 instead of
+        # 0.84 / 0.85), but in each of two batches of whole office explores one run collided,
+        # with the gate too (none without the priors): off until that is understood
+        # (docs/slam.md, "Compass heading priors")
         self.heading_std: float | None = None  # [rad]
         self.heading_gate = CompassDisturbanceGate()
 
@@ -343,6 +347,7 @@ class SlamLocalizer:
         the map of record (what the run writes out)."""
         if self.slam.node_ids:
             self.slam.optimize()
+            self.map_insert_period_s = self.record_insert_period_s  # from now on
             self._rebuild_map(whole=True)
 
     def _insert(self, k: int, pose: np.ndarray) -> None:
