@@ -249,7 +249,8 @@ class SlamLocalizer:
                                    match_max_range_m=max_range_m,
                                    refresh_every=max(1, round(0.2 * scan_rate_hz)),
                                    scans_per_submap=max(1, round(6.0 * scan_rate_hz)),
-                                   odometry_std_m=0.005, odometry_std_rad=0.0003)  # fmt: skip
+                                   odometry_std_m=0.005, odometry_std_rad=0.0003,
+                                   loop_far_m=0.1)  # fmt: skip
         self.start_pose = np.asarray(start_pose, dtype=float)
         self.slam = SubmapSlam(cfg, self.start_pose)
         x0, y0 = self.start_pose[:2]

@@ -126,3 +126,24 @@ def test_loop_closures_are_applied_in_batches_while_mapping() -> None:
     every = cfg.optimize_every_loops
     assert slam.n_loops >= 4 * every
     assert slam.n_loops // (every + 1) <= slam.n_optimizations <= slam.n_loops // every
+
+
+def test_a_loop_match_far_from_the_graph_must_score_high() -> None:
+    from nav.slam.matcher import ScanMatch
+    from nav.slam.offline import SlamConfig, loop_verdict
+
+    def match(score: float, converged: bool = True, degenerate: int = 0) -> ScanMatch:
+        return ScanMatch(np.zeros(3), np.eye(3), 0.9, 0.01, 5, converged, 0.9, score, degenerate)
+
+    flight = SlamConfig(loop_far_m=0.1)
+    near, far = np.array([0.05, 0.0, 0.0]), np.array([0.0, 0.28, 0.0])
+    # 20 m flown since the submap: the drift gate allows 0.05 + 0.2 m and 0.02 + 0.01 rad
+    assert loop_verdict(flight, match(0.75), near, 20.0) == "accepted"
+    assert loop_verdict(flight, match(0.75), far, 20.0) == "gated"  # 0.28 m > 0.25 m
+    assert loop_verdict(flight, match(0.75), far, 30.0) == "weak"  # 0.28 m < 0.35 m
+    assert loop_verdict(flight, match(0.95), far, 30.0) == "accepted"
+    assert loop_verdict(flight, match(0.5), near, 30.0) == "poor"  # below loop_min_score
+    assert loop_verdict(flight, match(0.95, degenerate=1), near, 30.0) == "poor"
+    assert loop_verdict(flight, match(0.95), np.array([0.0, 0.0, 0.04]), 30.0) == "gated"
+    # off by default (logs without odometry drift far between loops)
+    assert loop_verdict(SlamConfig(), match(0.75), far, 30.0) == "accepted"

@@ -76,6 +76,15 @@ class SlamConfig:
     loop_gate_rel: float = 0.01  # [-] estimate plus this fraction of the path since the submap
     loop_gate_rad: float = 0.02  # [rad] and turn it this much plus ...
     loop_gate_rad_per_m: float = 0.0005  # [rad/m] ... this per metre of path (0: no gate)
+    # a loop match that moves the node more than loop_far_m from the graph's estimate must
+    # score at least loop_far_min_score (in flight 0.1 m: there the graph's estimate is a few
+    # cm off; off by default, for logs without odometry). Measured cause: pivoting at a door
+    # of the office, eight loops against two old submaps all put the vehicle 27-29 cm off
+    # sideways at scores 0.69-0.82 (the loops of the same seconds to two other submaps,
+    # within 1-2 cm, scored 0.90-0.98); within the drift gate, they moved the estimate 12 cm
+    # and the vehicle into a wall (docs/planning.md, "Session 11")
+    loop_far_m: float = math.inf  # [m]
+    loop_far_min_score: float = 0.9  # [-]
     # [-] optimize after this many new loop edges. In flight the estimate and the planned-on
     # map take a loop's correction only then: at 8 instead of 30, 20 warehouse explores of
     # 60 s gave median ATE 17.7 cm (21.2) and P/R 0.76 / 0.82 (0.72 / 0.72), no collision,
@@ -179,6 +188,7 @@ class SubmapSlam:
         self.n_loops_since_opt = 0
         self.n_headings_since_opt = 0
         self.n_loops_gated = 0  # loop matches rejected by the drift gate
+        self.n_loops_weak = 0  # loop matches far from the graph's estimate, not good enough
         self.n_failures = 0
         self.n_recoveries = 0
         self.n_optimizations = 0  # pose-graph optimizations so far (the map is rebuilt after)
@@ -398,23 +408,15 @@ class SubmapSlam:
                 cfg.loop_angular_window_rad,
                 report_degeneracy=True,
             )
-            # gate against the graph's estimate: the front end drifts by at most a fraction of
-            # the path flown since the submap was built; a match farther off is an alias
-            # (repeated rooms and doors score as well as the true place)
+            # judged against the graph's estimate: the front end drifts by at most a fraction
+            # of the path flown since the submap was built
             path = self.path_m[k] - self.path_m[min(sm.first_scan, k)]
-            off = relative_pose(prior, m.pose)
-            gated = cfg.loop_gate_rad_per_m > 0 and (
-                np.hypot(off[0], off[1]) > cfg.loop_gate_m + cfg.loop_gate_rel * path
-                or abs(off[2]) > cfg.loop_gate_rad + cfg.loop_gate_rad_per_m * path
-            )
-            if gated:
+            verdict = loop_verdict(cfg, m, relative_pose(prior, m.pose), path)
+            if verdict == "gated":
                 self.n_loops_gated += 1
-            elif (
-                m.converged
-                and m.n_degenerate == 0  # along a corridor the match does not know where
-                and m.search_score >= cfg.loop_min_score
-                and m.inlier_fraction >= cfg.loop_min_inliers
-            ):
+            elif verdict == "weak":
+                self.n_loops_weak += 1
+            elif verdict == "accepted":
                 z = relative_pose(sm.anchor_local, m.pose)
                 self.graph.add_edge(sm.node, nid, z, sigma=cfg.loop_sigma)
                 self.n_loops += 1
@@ -483,6 +485,30 @@ class SubmapSlam:
                 out.append(k)
                 last = stamp
         return out
+
+
+def loop_verdict(cfg: SlamConfig, match: ScanMatch, off: np.ndarray, path_m: float) -> str:
+    """What a loop-closure match is: "gated" (its offset ``off`` (3,) [m, m, rad] from the
+    graph's estimate is more than the front end can have drifted over ``path_m`` [m] since
+    the submap: an alias, as repeated rooms and doors score as well as the true place),
+    "weak" (farther than ``loop_far_m`` and scoring below ``loop_far_min_score``), "poor"
+    (not converged, degenerate, or below the score or inlier minimum) or "accepted"."""
+    shift = float(np.hypot(off[0], off[1]))
+    if cfg.loop_gate_rad_per_m > 0 and (
+        shift > cfg.loop_gate_m + cfg.loop_gate_rel * path_m
+        or abs(off[2]) > cfg.loop_gate_rad + cfg.loop_gate_rad_per_m * path_m
+    ):
+        return "gated"
+    if not (
+        match.converged
+        and match.n_degenerate == 0  # along a corridor the match does not know where
+        and match.search_score >= cfg.loop_min_score
+        and match.inlier_fraction >= cfg.loop_min_inliers
+    ):
+        return "poor"
+    if shift > cfg.loop_far_m and match.search_score < cfg.loop_far_min_score:
+        return "weak"
+    return "accepted"
 
 
 def scan_due(stamp: float, last: float, period_s: float) -> bool:
