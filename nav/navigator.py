@@ -262,14 +262,14 @@ class SlamLocalizer:
         self._grid: OccupancyGrid | None = None
         self._grid_stamp = -math.inf
         self._stamp = 0.0
-        # the global map takes a scan every map_insert_period_s at most: in flight (it is
-        # planned on) every 0.2 s, after landing (the map of record, built whole) every 0.1 s.
-        # A 40 Hz scanner's every scan cost 4x the mapping for no gain, and each rebuild after
-        # a loop closure grew with all of them (the UTM-30LX warehouse explore had not reached
-        # 300 simulated s after 45 min of CPU); at 10 Hz the in-flight inserts and rebuilds
-        # took 8 % of an office explore at 0.1 s
-        self.map_insert_period_s = 0.2  # [s]
-        self.record_insert_period_s = 0.1  # [s]
+        # the global map (planned on, and after landing the map of record) takes a scan every
+        # 0.1 s at most: a 40 Hz scanner's every scan cost 4x the mapping for no gain, and
+        # each rebuild after a loop closure grew with all of them (the UTM-30LX warehouse
+        # explore had not reached 300 simulated s after 45 min of CPU). Every 0.2 s in flight
+        # (the map of record still at 0.1 s) took 40 % of the inserts out of an office explore,
+        # but 20 apartment explores of 60 s covered 0.911 instead of 0.955 (median): the
+        # frontiers clear more slowly (docs/planning.md, "Session 11")
+        self.map_insert_period_s = 0.1  # [s]
         self._inserted_stamp = -math.inf
         self._history = MapHistory()  # copies of the global map for partial rebuilds
         # after a pose-graph optimization the global map is rebuilt only when one of its scans
@@ -348,7 +348,6 @@ class SlamLocalizer:
         the map of record (what the run writes out)."""
         if self.slam.node_ids:
             self.slam.optimize()
-            self.map_insert_period_s = self.record_insert_period_s  # from now on
             self._rebuild_map(whole=True)
 
     def _insert(self, k: int, pose: np.ndarray) -> None:

@@ -235,7 +235,6 @@ def test_the_global_map_is_rebuilt_only_when_an_optimization_moves_its_scans() -
     from nav.navigator import SlamLocalizer
 
     loc = SlamLocalizer(np.array([0.0, 0.0, 0.0]), max_range_m=5.6)
-    loc.map_insert_period_s = 0.1  # every scan in the map (10 Hz)
     xs = np.concatenate([np.arange(0.0, 1.5, 0.35), np.arange(1.4, -1.5, -0.35)])
     for k, x in enumerate(xs):
         loc.localize(*_box_scan(float(x)), np.array([x, 0.0, 0.0]), 0.1 * k, _motion_x(xs, k))
@@ -256,7 +255,7 @@ def test_the_global_map_is_rebuilt_only_when_an_optimization_moves_its_scans() -
     poses = loc.slam.poses()
     held = np.array(loc._map_poses)
     assert np.abs(poses[:, 2]).max() > 0.025 / 5.6  # turned by more than the tolerance
-    assert len(held) == len(loc.slam.scans)  # every scan in the map once
+    assert len(held) == len(loc.slam.scans)  # every scan in the map once (10 Hz, 0.1 s)
     # every scan is in the map within the tolerance of its optimized pose
     shift = np.hypot(*(held[:, :2] - poses[:, :2]).T) + 5.6 * np.abs(held[:, 2] - poses[:, 2])
     assert shift.max() <= loc.map_rebuild_tolerance_m + 1e-9
@@ -296,7 +295,6 @@ def test_a_rebuild_goes_on_from_the_last_copy_before_the_first_moved_scan(monkey
 
     loc = SlamLocalizer(np.array([0.0, 0.0, 0.0]), max_range_m=5.6)
     loc._history = MapHistory(every=5)
-    loc.map_insert_period_s = 0.1  # every scan in flight as after landing
     xs = np.concatenate([np.arange(0.0, 1.5, 0.1), np.arange(1.4, -1.5, -0.1)])
     for k, x in enumerate(xs):
         loc.localize(*_box_scan(float(x)), np.array([x, 0.0, 0.0]), 0.1 * k, _motion_x(xs, k))
@@ -324,21 +322,6 @@ def test_a_rebuild_goes_on_from_the_last_copy_before_the_first_moved_scan(monkey
     loc.finish()
     assert loc.mapper.n_updates == n_scans
     np.testing.assert_allclose(np.array(loc._map_poses), loc.slam.poses())
-
-
-def test_the_flight_map_takes_every_other_scan_and_the_map_of_record_every_one() -> None:
-    from nav.navigator import SlamLocalizer
-
-    loc = SlamLocalizer(np.array([0.0, 0.0, 0.0]), max_range_m=5.6)
-    assert (loc.map_insert_period_s, loc.record_insert_period_s) == (0.2, 0.1)
-    xs = np.arange(0.0, 1.2, 0.1)
-    for k, x in enumerate(xs):
-        loc.localize(*_box_scan(float(x)), np.array([x, 0.0, 0.0]), 0.1 * k, _motion_x(xs, k))
-    assert loc._map_scans == list(range(0, len(xs), 2))
-    assert loc.mapper.n_updates == (len(xs) + 1) // 2
-    loc.finish()
-    assert loc._map_scans == list(range(len(xs)))
-    assert loc.mapper.n_updates == len(xs)
 
 
 def test_a_scan_with_no_wall_return_keeps_the_prior_pose() -> None:
