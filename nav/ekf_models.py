@@ -325,7 +325,7 @@ def transition(
 def propagate_covariance(P: np.ndarray, F: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """``F P F^T + Q`` (filterpy's ``kalman.predict(0, P, F, Q)`` on the zero-mean error
     state) of (15, 15) arrays, skipping F's zeros (45 of its 225 entries are not): a compiled
-    kernel, 15x fewer operations than the dense products and no per-call overhead."""
+    kernel, a fifth of the dense products' operations and no per-call overhead."""
     n = P.shape[0]
     FP = np.zeros((n, n))
     for i in range(n):

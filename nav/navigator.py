@@ -267,7 +267,7 @@ class SlamLocalizer:
         # each rebuild after a loop closure grew with all of them (the UTM-30LX warehouse
         # explore had not reached 300 simulated s after 45 min of CPU). Every 0.2 s in flight
         # (the map of record still at 0.1 s) took 40 % of the inserts out of an office explore,
-        # but 20 apartment explores of 60 s covered 0.911 instead of 0.955 (median): the
+        # but 20 apartment explores of 60 s covered 0.916 instead of 0.955 (median): the
         # frontiers clear more slowly (docs/planning.md, "Session 11")
         self.map_insert_period_s = 0.1  # [s]
         self._inserted_stamp = -math.inf
@@ -283,8 +283,8 @@ class SlamLocalizer:
         # node (None: off, the default), through the disturbance gate. At 0.03 rad 20
         # warehouse explores mapped better (precision / recall 0.89 / 0.92 instead of
         # 0.84 / 0.85), but in each of two batches of whole office explores one run collided,
-        # with the gate too (none without the priors): off until that is understood
-        # (docs/slam.md, "Compass heading priors")
+        # with the gate too: off until measured again on the fixes of 0.10.0 (docs/slam.md,
+        # "Compass heading priors")
         self.heading_std: float | None = None  # [rad]
         self.heading_gate = CompassDisturbanceGate()
 
