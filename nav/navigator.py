@@ -280,12 +280,12 @@ class SlamLocalizer:
         self._map_scans: list[int] = []  # indices of the scans in the global map ...
         self._map_poses: list[np.ndarray] = []  # ... and the (3,) poses they went in at
         # the compass's own heading as a prior on each pose-graph node, with this std per
-        # node (None: off, the default), through the disturbance gate. At 0.03 rad 20
-        # warehouse explores mapped better (precision / recall 0.89 / 0.92 instead of
-        # 0.84 / 0.85), but in each of two batches of whole office explores one run collided,
-        # with the gate too: off until measured again on the fixes of 0.10.0 (docs/slam.md,
-        # "Compass heading priors")
-        self.heading_std: float | None = None  # [rad]
+        # node (None: off), through the disturbance gate. On 0.10.0 (the braking line and
+        # the loop rule that took out the office's collisions), 20 explores per floorplan
+        # with / without: no collision in either; office ATE 3.0 / 3.4 cm, coverage 0.953 /
+        # 0.951; warehouse precision / recall 0.885 / 0.931 against 0.840 / 0.860, ATE 12.8
+        # / 10.8 cm (docs/slam.md, "Compass heading priors")
+        self.heading_std: float | None = 0.03  # [rad]
         self.heading_gate = CompassDisturbanceGate()
 
     def localize(

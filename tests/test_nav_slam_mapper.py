@@ -203,7 +203,7 @@ def test_slam_localizer_puts_compass_headings_on_its_nodes() -> None:
     # is held there by its submap edge (0.005 rad) against its prior (0.03 rad), so its yaw
     # is at most the weighted mean 0.05 w_h / (w_h + w_e), less with the chain edges
     loc = SlamLocalizer(np.array([0.0, 0.0, 0.0]))
-    loc.heading_std = 0.03  # [rad] (off by default)
+    assert loc.heading_std == 0.03  # [rad] the default
     loc.slam.config.optimize_every_headings = 5
     xs = np.concatenate([np.arange(0.0, 1.5, 0.35), np.arange(1.4, -1.5, -0.35)])
     for k, x in enumerate(xs):
@@ -224,11 +224,14 @@ def test_slam_localizer_puts_compass_headings_on_its_nodes() -> None:
     loc.localize(pts, kinds, np.array([1.2, 0.0, 0.0]), 0.1 * len(xs) + 1.0,
                  np.array([1.2 - xs[-1], 0.0, 0.0]))  # fmt: skip
     assert len(g.headings) == n
-    # off by default
+    # off: heading_std None
     off = SlamLocalizer(np.array([0.0, 0.0, 0.0]))
-    off.add_heading(0.0, 0.05)
-    off.localize(*_box_scan(0.0), np.zeros(3), 0.0)
-    assert off.slam.graph.headings == []
+    off.heading_std = None
+    for k, x in enumerate(xs):
+        off.add_heading(0.1 * k, 0.05)
+        pts, kinds = _box_scan(float(x))
+        off.localize(pts, kinds, np.array([x, 0.0, 0.0]), 0.1 * k, _motion_x(xs, k))
+    assert len(off.slam.node_ids) >= 10 and off.slam.graph.headings == []
 
 
 def test_the_global_map_is_rebuilt_only_when_an_optimization_moves_its_scans() -> None:
