@@ -145,6 +145,13 @@ def _exp_f(vx: float, vy: float, vz: float) -> tuple[float, float, float, float]
     return s * vx, s * vy, s * vz, math.cos(0.5 * angle)
 
 
+@kernel
+def _unit_f(x: float, y: float, z: float, w: float) -> tuple[float, float, float, float]:
+    """The quaternion (x, y, z, w) scaled to unit norm."""
+    inv = 1.0 / math.sqrt(x * x + y * y + z * z + w * w)
+    return x * inv, y * inv, z * inv, w * inv
+
+
 # --------------------------------------------------------------------------- prediction
 
 
@@ -278,9 +285,8 @@ def transition(
     f1x, f1y, f1z = accel1[0] - bax, accel1[1] - bay, accel1[2] - baz
     # attitude: q1 = q0 (x) Exp(w dt)
     ex, ey, ez, ew = _exp_f(wx * dt, wy * dt, wz * dt)
-    nx, ny, nz, nw = _qmul_f(qx, qy, qz, qw, ex, ey, ez, ew)
-    inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
-    nx, ny, nz, nw = nx * inv, ny * inv, nz * inv, nw * inv
+    ux, uy, uz, uw = _qmul_f(qx, qy, qz, qw, ex, ey, ez, ew)
+    nx, ny, nz, nw = _unit_f(ux, uy, uz, uw)
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _matrix_rows(qx, qy, qz, qw)
     (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = _matrix_rows(nx, ny, nz, nw)
     awx = 0.5 * (r00 * f0x + r01 * f0y + r02 * f0z + s00 * f1x + s01 * f1y + s02 * f1z)
@@ -365,15 +371,9 @@ def _inject(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     """:func:`inject_error`, compiled."""
     out = x.copy()
     out[0:6] += dx[0:6]
-    vx, vy, vz = dx[6], dx[7], dx[8]
-    angle = math.sqrt(vx * vx + vy * vy + vz * vz)
-    if angle < 1e-9:  # Exp to first order, normalized
-        s, c = 0.5, 1.0
-    else:
-        s, c = math.sin(0.5 * angle) / angle, math.cos(0.5 * angle)
-    nx, ny, nz, nw = _qmul_f(x[6], x[7], x[8], x[9], s * vx, s * vy, s * vz, c)
-    inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
-    out[6], out[7], out[8], out[9] = nx * inv, ny * inv, nz * inv, nw * inv
+    ex, ey, ez, ew = _exp_f(dx[6], dx[7], dx[8])
+    qx, qy, qz, qw = _qmul_f(x[6], x[7], x[8], x[9], ex, ey, ez, ew)
+    out[6], out[7], out[8], out[9] = _unit_f(qx, qy, qz, qw)
     out[10:16] += dx[9:15]
     return out
 
