@@ -30,6 +30,8 @@ import numpy as np
 from nav.angles import wrap_angle
 from nav.jit import kernel
 
+_wrap = kernel(wrap_angle)  # the scalar form, for the kernels
+
 # Slices of the error state.
 P_ = slice(0, 3)  # position error [m]
 V_ = slice(3, 6)  # velocity error [m/s]
@@ -726,17 +728,30 @@ def compass_model(
         (1,) innovation [rad], (1, 15) Jacobian, (1, 1) noise [rad^2], and ``|u_xy|`` [uT],
         the horizontal field strength (callers reject weak fields).
     """
-    r = np.array(_matrix_rows(*x[6:10].tolist()))
-    mx, my, mz = field_b.tolist()
-    u = r @ field_b
-    h2 = u[0] * u[0] + u[1] * u[1]
-    y = np.array([wrap_angle(math.atan2(u[0], u[1]) - declination)])
-    # R [m]x, first two rows
-    skew = np.array([[0.0, -mz, my], [mz, 0.0, -mx], [-my, mx, 0.0]])
-    rm = r[:2] @ skew
+    return _compass(x, np.asarray(field_b, dtype=float), declination, field_std, heading_std)
+
+
+@kernel
+def _compass(
+    x: np.ndarray, field_b: np.ndarray, declination: float, field_std: float, heading_std: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """:func:`compass_model`, compiled (it runs at the compass rate and in every replay)."""
+    (r00, r01, r02), (r10, r11, r12), _ = _matrix_rows(x[6], x[7], x[8], x[9])
+    mx, my, mz = field_b[0], field_b[1], field_b[2]
+    ux = r00 * mx + r01 * my + r02 * mz
+    uy = r10 * mx + r11 * my + r12 * mz
+    h2 = ux * ux + uy * uy
+    y = np.empty(1)
+    y[0] = _wrap(math.atan2(ux, uy) - declination)
+    # R [m]x, first two rows: row i of R times the columns of [m]x
+    a0, a1, a2 = r01 * mz - r02 * my, r02 * mx - r00 * mz, r00 * my - r01 * mx
+    b0, b1, b2 = r11 * mz - r12 * my, r12 * mx - r10 * mz, r10 * my - r11 * mx
     H = np.zeros((1, 15))
-    H[0, TH_] = (u[1] * rm[0] - u[0] * rm[1]) / h2
-    R = np.array([[heading_std * heading_std + field_std * field_std / max(h2, 1e-12)]])
+    H[0, 6] = (uy * a0 - ux * b0) / h2
+    H[0, 7] = (uy * a1 - ux * b1) / h2
+    H[0, 8] = (uy * a2 - ux * b2) / h2
+    R = np.empty((1, 1))
+    R[0, 0] = heading_std * heading_std + field_std * field_std / max(h2, 1e-12)
     return y, H, R, math.sqrt(h2)
 
 

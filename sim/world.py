@@ -83,6 +83,10 @@ class World:
         self.blocked = self.caster.blocked.astype(bool)
         # distance from each cell centre to the nearest blocked cell centre [m]
         self._centre_dist = distance_cells(self.blocked) * np.float32(grid.resolution)
+        ox, oy, oyaw = (float(v) for v in grid.origin)
+        # world_to_grid of one point in floats (the collision check runs at 100 Hz)
+        self._frame = (ox, oy, math.cos(oyaw), math.sin(oyaw))
+        self._any_blocked = bool(self.blocked.any())
 
     # ------------------------------------------------------------------ queries
     @property
@@ -120,11 +124,11 @@ class World:
             if self.blocked[iy, ix]:
                 return 0.0
             d_centre = float(self._centre_dist[iy, ix])
-            if not self.blocked.any():
+            if not self._any_blocked:
                 return math.inf
             reach = d_centre / res + SQRT2 + 1.0  # [cells] search radius
         else:  # outside the grid: search the whole grid (rare)
-            if not self.blocked.any():
+            if not self._any_blocked:
                 return math.inf
             reach = float(h + w)
         return self._window_distance(g, reach) * res
@@ -165,22 +169,25 @@ class World:
         cell can be nearer than ``D - sqrt(2) res``); only near walls are cells measured.
         """
         body = body if body is not None else BodyShape()
-        p = np.asarray(position, dtype=float)
+        px, py, pz = (float(v) for v in position)
         res = self.grid.resolution
-        g = self.grid.world_to_grid(p[:2])
-        ix, iy = int(math.floor(g[0])), int(math.floor(g[1]))
+        ox, oy, c, s = self._frame
+        dx, dy = px - ox, py - oy
+        ix, iy = math.floor((c * dx + s * dy) / res), math.floor((c * dy - s * dx) / res)
         h, w = self.blocked.shape
         outside = not (0 <= ix < w and 0 <= iy < h)
-        if not outside and self._centre_dist[iy, ix] - SQRT2 * res > body.radius_m:
-            clearance = float(self._centre_dist[iy, ix]) - SQRT2 * res  # a lower bound
+        bound = -math.inf if outside else float(self._centre_dist[iy, ix]) - SQRT2 * res
+        if bound > body.radius_m:
+            clearance = bound  # a lower bound
             wall = False
         else:
-            clearance = self.clearance(p[:2])
+            clearance = self.clearance(np.array([px, py]))
             wall = clearance < body.radius_m
+        env = self.environment
         return Collision(
             wall=wall,
-            floor=bool(p[2] - body.below_m < self.floor_z_m),
-            ceiling=bool(p[2] + body.above_m > self.ceiling_z_m),
+            floor=pz - body.below_m < env.floor_z_m,
+            ceiling=pz + body.above_m > env.ceiling_z_m,
             outside=outside,
             clearance_m=clearance,
         )

@@ -182,47 +182,58 @@ class ScanMatch:
 
 
 # ---------------------------------------------------------------------------------- cores
-def _interp_distance(
-    dmap: DistanceMap, xy: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Bilinear distance and its world gradient at (N, 2) world points.
+def _interp_distance(dmap: DistanceMap, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear distance d (N,) [m] at (N, 2) world points, and an (N,) bool "inside the
+    map" (d is 0 outside); :func:`_bilinear` per point, compiled (:func:`_distances`)."""
+    ox, oy, oyaw = dmap.origin
+    pts = np.ascontiguousarray(xy, dtype=np.float64)
+    return _distances(dmap.distance, float(ox), float(oy), float(oyaw), float(dmap.resolution),
+                      pts)  # fmt: skip
 
-    Cell centres sit at integer + 0.5 grid coordinates; with g = grid coords - 0.5,
-    ``ix = floor(g_x)``, ``u = g_x - ix`` (same for y):
+
+@kernel
+def _bilinear(dist, gx, gy):  # noqa: ANN001, ANN202 (numba kernel)
+    """Bilinear distance ``d`` [m] and its derivatives ``dd/du``, ``dd/dv`` [m/cell] along the
+    grid's columns and rows at continuous grid coordinates ``(gx, gy)`` [cells] of the
+    (H, W) field ``dist``, and whether the point is inside it (else all 0).
+
+    Cell centres sit at integer + 0.5 grid coordinates; with ``u = gx - 0.5 - floor(gx -
+    0.5)`` (same for v)::
 
         d = (1-u)(1-v) d00 + u(1-v) d10 + (1-u) v d01 + u v d11
         dd/du = (1-v)(d10 - d00) + v (d11 - d01),  dd/dv = (1-u)(d01 - d00) + u (d11 - d10)
-
-    and the world gradient is R(origin_yaw) [dd/du, dd/dv] / resolution.
-
-    Returns d (N,) [m], dd/dx (N,), dd/dy (N,) [-], and an (N,) bool "inside the map".
     """
-    g = dmap.to_grid_coords(xy) - 0.5
-    h, w = dmap.distance.shape
-    ix = np.floor(g[:, 0]).astype(np.intp)
-    iy = np.floor(g[:, 1]).astype(np.intp)
-    inside = (ix >= 0) & (ix < w - 1) & (iy >= 0) & (iy < h - 1)
-    ix = np.where(inside, ix, 0)
-    iy = np.where(inside, iy, 0)
-    u = g[:, 0] - ix
-    v = g[:, 1] - iy
-    flat = dmap.distance.ravel()
-    base = iy * w + ix
-    d00 = flat[base]
-    d10 = flat[base + 1]
-    d01 = flat[base + w]
-    d11 = flat[base + w + 1]
+    h, w = dist.shape
+    ux, uy = gx - 0.5, gy - 0.5
+    fx, fy = math.floor(ux), math.floor(uy)
+    if not (0 <= fx < w - 1 and 0 <= fy < h - 1):
+        return 0.0, 0.0, 0.0, False
+    ix, iy = int(fx), int(fy)
+    u, v = ux - fx, uy - fy
+    d00, d10 = dist[iy, ix], dist[iy, ix + 1]
+    d01, d11 = dist[iy + 1, ix], dist[iy + 1, ix + 1]
     a = d10 - d00
     b = d11 - d01
     d = d00 + u * a + v * (d01 - d00) + u * v * (b - a)
     du = a + v * (b - a)
     dv = (d01 - d00) + u * (d11 - d10 - d01 + d00)
-    oyaw = dmap.origin[2]
-    if oyaw != 0.0:
-        c, s = np.cos(oyaw), np.sin(oyaw)
-        du, dv = c * du - s * dv, s * du + c * dv
-    inv = 1.0 / dmap.resolution
-    return d, du * inv, dv * inv, inside
+    return d, du, dv, True
+
+
+@kernel
+def _distances(dist, ox, oy, oyaw, res, xy):  # noqa: ANN001, ANN202 (numba kernel)
+    """(N,) bilinear distances [m] of the (H, W) field ``dist`` with its cell (0, 0) corner
+    at ``(ox, oy)`` [m] turned by ``oyaw`` [rad], cells of ``res`` [m], at the (N, 2) world
+    points ``xy`` [m], and (N,) bool inside."""
+    n = xy.shape[0]
+    co, so = math.cos(oyaw), math.sin(oyaw)
+    d = np.zeros(n)
+    inside = np.zeros(n, np.bool_)
+    for i in range(n):
+        dx, dy = xy[i, 0] - ox, xy[i, 1] - oy
+        di, _, _, ok = _bilinear(dist, (co * dx + so * dy) / res, (-so * dx + co * dy) / res)
+        d[i], inside[i] = di, ok
+    return d, inside
 
 
 def gauss_newton_level(
@@ -364,6 +375,8 @@ def _gauss_newton_kernel(
                 if wt > 0.0 and abs(r2) < trunc:
                     _add_residual(acc, -wt * ny, wt * nx, wt * (ny * ry + nx * rx), r2)
             else:
+                # _bilinear written out: as a call (inline="always" too) the iterations
+                # without planes took 20 % longer
                 ux, uy = gx - 0.5, gy - 0.5
                 fx, fy = math.floor(ux), math.floor(uy)
                 if not (0 <= fx < w - 1 and 0 <= fy < h - 1):
@@ -661,7 +674,7 @@ class ScanMatcher:
             pose[:2] -= direction * float(direction @ (pose[:2] - anchor[:2]))
         cov = self._covariance(hess, sigma2, degenerate)
         well = n_in >= max(cfg.min_inliers, 3) and np.linalg.cond(hess) < 1e8
-        d, _, _, inside = _interp_distance(dmap, transform_points(pose, pts))
+        d, inside = _interp_distance(dmap, transform_points(pose, pts))
         point_scores = np.where(inside, np.exp(-0.5 * (d / cfg.search_sigma_m) ** 2), 0.0)
         score = float(point_scores.mean()) if point_scores.size else 0.0  # no returns: 0
         n_close = int(np.count_nonzero(inside & (d < cfg.inlier_distance_m)))
@@ -753,7 +766,7 @@ def _sampled_curvature(
     offsets = np.concatenate([np.zeros((1, 2)), step_m * directions.T, -step_m * directions.T])
     world = transform_points(pose, pts)
     shifted = (world[None, :, :] + offsets[:, None, :]).reshape(-1, 2)
-    d, _, _, inside = _interp_distance(dmap, shifted)
+    d, inside = _interp_distance(dmap, shifted)
     d = np.where(inside, np.minimum(d, truncation_m), truncation_m).reshape(1 + 2 * k, -1)
     cost = 0.5 * np.sum(d * d, axis=1)
     curvature = (cost[1 : 1 + k] + cost[1 + k :] - 2.0 * cost[0]) / (step_m * step_m)

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nav.jit import kernel
 from nav.msgs import ImuSample
 
 G0 = 9.80665  # [m/s^2] standard gravity (the g in the datasheet's units)
@@ -65,14 +66,16 @@ class Imu:
         self.rng = rng
         dt = 1.0 / config.rate_hz
         self.dt = dt  # [s] sample period
-        self.turn_on_gyro_bias = np.asarray(config.gyro_bias, dtype=float) + (
+        gyro = np.asarray(config.gyro_bias, dtype=float) + (
             config.gyro_bias_sigma * rng.standard_normal(3)
         )  # (3,) [rad/s]
-        self.turn_on_accel_bias = np.asarray(config.accel_bias, dtype=float) + (
+        accel = np.asarray(config.accel_bias, dtype=float) + (
             config.accel_bias_sigma * rng.standard_normal(3)
         )  # (3,) [m/s^2]
-        self.gyro_walk = np.zeros(3)  # (3,) [rad/s] random-walk part of the gyro bias
-        self.accel_walk = np.zeros(3)  # (3,) [m/s^2] random-walk part of the accel bias
+        # (6,) turn-on and random-walk parts of the biases: gyro [rad/s], then accelerometer
+        # [m/s^2]
+        self._turn_on = np.concatenate([gyro, accel])
+        self._walk_state = np.zeros(6)
         rate = config.rate_hz
         self._sigma = np.array(
             [config.gyro_noise_density * math.sqrt(rate)] * 3
@@ -86,9 +89,26 @@ class Imu:
             self._step = self._range / float(2 ** (config.adc_bits - 1))
         else:
             self._step = np.zeros(6)
-        self._neg_range = -self._range
-        self._all_quantized = bool(np.all(self._step > 0))
-        self._any_quantized = bool(np.any(self._step > 0))
+
+    @property
+    def turn_on_gyro_bias(self) -> np.ndarray:
+        """(3,) constant turn-on gyro bias [rad/s] (configured + drawn)."""
+        return self._turn_on[:3].copy()
+
+    @property
+    def turn_on_accel_bias(self) -> np.ndarray:
+        """(3,) constant turn-on accelerometer bias [m/s^2] (configured + drawn)."""
+        return self._turn_on[3:].copy()
+
+    @property
+    def gyro_walk(self) -> np.ndarray:
+        """(3,) random-walk part of the gyro bias now [rad/s]."""
+        return self._walk_state[:3].copy()
+
+    @property
+    def accel_walk(self) -> np.ndarray:
+        """(3,) random-walk part of the accelerometer bias now [m/s^2]."""
+        return self._walk_state[3:].copy()
 
     @property
     def gyro_bias(self) -> np.ndarray:
@@ -124,20 +144,18 @@ class Imu:
             raise ValueError(f"need (N, 3) arrays, got {f.shape} and {w.shape}")
         n = f.shape[0]
         z = self.rng.standard_normal((n, 12))  # per sample: 6 white-noise, 6 walk increments
-        walk0 = np.concatenate([self.gyro_walk, self.accel_walk])
+        walk0 = self._walk_state
         steps = z[:, 6:] * self._walk
         # bias during sample k: the walk after k increments (sample 0 uses the current state);
         # a sequential cumulative sum, so N samples at once add up exactly as N single calls
         walks = np.cumsum(np.vstack([walk0[None, :], steps]), axis=0)
         walk = walks[:-1]
-        turn_on = np.concatenate([self.turn_on_gyro_bias, self.turn_on_accel_bias])
         truth = np.hstack([w, f])
-        raw = truth + turn_on + walk + z[:, :6] * self._sigma
+        raw = truth + self._turn_on + walk + z[:, :6] * self._sigma
         raw = np.clip(raw, -self._range, self._range)
         q = self._step > 0
         raw[:, q] = np.round(raw[:, q] / self._step[q]) * self._step[q]
-        end = walks[-1]
-        self.gyro_walk, self.accel_walk = end[:3], end[3:]
+        self._walk_state = walks[-1].copy()
         return raw[:, :3], raw[:, 3:]
 
     def measure(self, stamp: float, specific_force: np.ndarray, body_rate: np.ndarray) -> ImuSample:
@@ -145,19 +163,51 @@ class Imu:
         (3,) [rad/s], both in B; advances the bias state by one period.
 
         The same draws and the same arithmetic, in the same order, as :meth:`measure_many`
-        with one row (bit for bit), without its (N, 3) machinery.
+        with one row (bit for bit), in one compiled kernel (:func:`_sample`).
         """
         z = self.rng.standard_normal(12)  # 6 white-noise, 6 walk increments
-        walk0 = np.concatenate((self.gyro_walk, self.accel_walk))
-        turn_on = np.concatenate((self.turn_on_gyro_bias, self.turn_on_accel_bias))
-        truth = np.concatenate((np.reshape(body_rate, 3), np.reshape(specific_force, 3)))
-        raw = truth.astype(float, copy=False) + turn_on + walk0 + z[:6] * self._sigma
-        raw = np.minimum(np.maximum(raw, self._neg_range), self._range)
-        if self._all_quantized:
-            raw = np.rint(raw / self._step) * self._step
-        elif self._any_quantized:
-            q = self._step > 0
-            raw[q] = np.rint(raw[q] / self._step[q]) * self._step[q]
-        end = walk0 + z[6:] * self._walk
-        self.gyro_walk, self.accel_walk = end[:3], end[3:]
+        raw = _sample(
+            z, self._walk_state, self._turn_on, np.asarray(body_rate, dtype=float),
+            np.asarray(specific_force, dtype=float), self._sigma, self._walk, self._range,
+            self._step,
+        )  # fmt: skip
         return ImuSample(stamp=float(stamp), gyro=raw[:3], accel=raw[3:])
+
+
+@kernel
+def _sample(
+    z: np.ndarray,
+    walk: np.ndarray,
+    turn_on: np.ndarray,
+    rate: np.ndarray,
+    force: np.ndarray,
+    sigma: np.ndarray,
+    walk_step: np.ndarray,
+    full_scale: np.ndarray,
+    adc_step: np.ndarray,
+) -> np.ndarray:
+    """(6,) gyro [rad/s] and accelerometer [m/s^2] reading of one sample; advances ``walk``.
+
+    Parameters
+    ----------
+    z
+        (12,) standard normals: 6 white-noise draws, then 6 walk increments.
+    walk
+        (6,) random-walk bias (gyro, accel) in B, updated in place.
+    turn_on
+        (6,) turn-on bias.
+    rate, force
+        (3,) true body rate [rad/s] and specific force [m/s^2] in B.
+    sigma, walk_step, full_scale, adc_step
+        (6,) white-noise std, walk increment std, saturation and ADC step (0: none).
+    """
+    raw = np.empty(6)
+    for i in range(6):
+        truth = rate[i] if i < 3 else force[i - 3]
+        v = truth + turn_on[i] + walk[i] + z[i] * sigma[i]
+        v = min(max(v, -full_scale[i]), full_scale[i])
+        if adc_step[i] > 0.0:
+            v = np.rint(v / adc_step[i]) * adc_step[i]
+        raw[i] = v
+        walk[i] = walk[i] + z[6 + i] * walk_step[i]
+    return raw
