@@ -295,14 +295,14 @@ class Simulation:
     def _record(self, t: float) -> None:
         veh, est = self.vehicle, self.navigator.estimate()
         rec = self.record
-        s = veh.state_tuple  # p_W, v_W, q, w_B as floats
+        x = veh.state_tuple  # p_W, v_W, q, w_B as floats
         p = veh.position
         rec.t.append(t)
-        rec.truth.append(s[0:3] + s[6:10] + s[3:6])
+        rec.truth.append(x[0:3] + x[6:10] + x[3:6])
         rec.estimate.append(
             tuple(est.position.tolist() + est.quaternion.tolist() + est.velocity.tolist())
         )
-        rec.distance_flown_m += math.hypot(s[0] - self._last_pos[0], s[1] - self._last_pos[1])
+        rec.distance_flown_m += math.hypot(x[0] - self._last_pos[0], x[1] - self._last_pos[1])
         self._last_pos = p
         for tap in self.taps:
             tap.record_estimate(est)
