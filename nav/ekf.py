@@ -654,7 +654,8 @@ class ErrorStateEkf:
             velocity=x[3:6].copy(),
             quaternion=x[6:10].copy(),
             angular_velocity=gyro - x[10:13],
-            covariance=self._P.copy(),
+            # shared, not copied: the filter never writes into its arrays, it replaces them
+            covariance=self._P,
             healthy=self._healthy(),
         )
 
@@ -663,7 +664,8 @@ class ErrorStateEkf:
         cfg = self.config
         if not self._initialized:
             return False
-        if not (np.isfinite(self._x).all() and np.isfinite(self._P).all()):
+        # a nan or inf anywhere makes the sums non-finite (one reduction each, not a mask)
+        if not math.isfinite(float(self._x.sum()) + float(self._P.sum())):
             return False
         if math.sqrt(max(self._P[0, 0], self._P[1, 1])) > cfg.max_horizontal_std:
             return False

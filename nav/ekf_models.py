@@ -631,17 +631,37 @@ def drag_model(
     y, H, R
         (2,) innovation, (2, 15) Jacobian, (2, 2) noise.
     """
-    r = np.array(_matrix_rows(*x[6:10].tolist()))
-    vb = r.T @ x[3:6]
-    skew = np.array([[0.0, -vb[2], vb[1]], [vb[2], 0.0, -vb[0]], [-vb[1], vb[0], 0.0]])
-    mu = np.asarray(drag_per_mass, dtype=float)
-    h = -mu * vb[:2] + x[13:15]
+    mu_x, mu_y = (float(m) for m in drag_per_mass)
+    a = np.asarray(accel_xy, dtype=float)
+    return _drag(x, float(a[0]), float(a[1]), mu_x, mu_y, float(variance),
+                 float(coefficient_rel_std))  # fmt: skip
+
+
+@kernel
+def _drag(
+    x: np.ndarray, ax: float, ay: float, mu_x: float, mu_y: float, variance: float, rel: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`drag_model`, compiled (it runs at 20 Hz and in every replay)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _matrix_rows(x[6], x[7], x[8], x[9])
+    vx, vy, vz = x[3], x[4], x[5]
+    # v_B = R^T v
+    bx = r00 * vx + r10 * vy + r20 * vz
+    by = r01 * vx + r11 * vy + r21 * vz
+    bz = r02 * vx + r12 * vy + r22 * vz
+    y = np.empty(2)
+    y[0] = ax - (-mu_x * bx + x[13])
+    y[1] = ay - (-mu_y * by + x[14])
     H = np.zeros((2, 15))
-    H[:, V_] = -mu[:, None] * r.T[:2]
-    H[:, TH_] = -mu[:, None] * skew[:2]
+    H[0, 3], H[0, 4], H[0, 5] = -mu_x * r00, -mu_x * r10, -mu_x * r20
+    H[1, 3], H[1, 4], H[1, 5] = -mu_y * r01, -mu_y * r11, -mu_y * r21
+    # -mu_i ([v_B]x)_i: rows (0, -bz, by) and (bz, 0, -bx)
+    H[0, 7], H[0, 8] = mu_x * bz, -mu_x * by
+    H[1, 6], H[1, 8] = -mu_y * bz, mu_y * bx
     H[0, 12] = H[1, 13] = 1.0
-    R = np.diag(variance + (coefficient_rel_std * mu * vb[:2]) ** 2)
-    return np.asarray(accel_xy, dtype=float) - h, H, R
+    R = np.zeros((2, 2))
+    R[0, 0] = variance + (rel * mu_x * bx) ** 2
+    R[1, 1] = variance + (rel * mu_y * by) ** 2
+    return y, H, R
 
 
 def altimeter_model(

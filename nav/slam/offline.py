@@ -374,19 +374,19 @@ class SubmapSlam:
     def _search_loops(self, k: int, nid: int, pose: np.ndarray, active: list[_Submap]) -> None:
         cfg = self.config
         g = self.to_global(pose)
-        cands = []
         recent = len(self.submaps) - len(active) - cfg.loop_skip_recent_submaps
-        for sm in self.submaps[: max(recent, 0)]:
-            if not sm.finished or sm.center is None:
-                continue
-            g_sm = self.graph.poses[sm.node]
-            # submap centre in the output frame via its optimized anchor
-            c_local = sm.center
-            rel_c = relative_pose(sm.anchor_local, np.array([c_local[0], c_local[1], 0.0]))
-            c = compose(g_sm, rel_c)
-            dist = float(np.hypot(c[0] - g[0], c[1] - g[1]))
-            if dist < cfg.loop_max_distance_m:
-                cands.append((dist, sm))
+        old = [sm for sm in self.submaps[: max(recent, 0)] if sm.finished and sm.center is not None]
+        cands = []
+        if old:
+            # the submaps' centres in the output frame via their optimized anchors
+            g_sm = np.array([self.graph.poses[sm.node] for sm in old])
+            anchors = np.array([sm.anchor_local for sm in old])
+            centres = np.array([[sm.center[0], sm.center[1], 0.0] for sm in old])  # type: ignore[index]
+            c = compose(g_sm, relative_pose(anchors, centres))
+            dist = np.hypot(c[:, 0] - g[0], c[:, 1] - g[1])
+            cands = [
+                (float(dist[i]), old[i]) for i in np.flatnonzero(dist < cfg.loop_max_distance_m)
+            ]
         cands.sort(key=lambda t: t[0])
         # keep the search grids of the submaps searched now only (memory)
         now = {id(sm) for _, sm in cands[: cfg.loop_max_submaps]}
