@@ -25,16 +25,15 @@ docs/errata.md. The inverse of this matrix is exact:
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from control.laws import SAT_ROLL_PITCH as SAT_ROLL_PITCH  # the saturation flags (re-exported)
+from control.laws import SAT_THRUST as SAT_THRUST
+from control.laws import SAT_YAW as SAT_YAW
+from control.laws import allocate_speeds, allocation_constants
 from control.params import NominalParams
 
 SPIN = (1.0, -1.0, 1.0, -1.0)  # [-] rotor spin direction along z_B (rotors 1..4)
-SAT_ROLL_PITCH = 1  # flag: roll/pitch torques were scaled down
-SAT_YAW = 2  # flag: yaw torque was reduced
-SAT_THRUST = 4  # flag: collective thrust was clipped
 
 
 def mixer_matrix(params: NominalParams) -> np.ndarray:
@@ -92,19 +91,10 @@ def rotor_speeds_from_wrench(params: NominalParams, wrench: np.ndarray) -> np.nd
 class Allocator:
     """Wrench -> rotor speeds with saturation that keeps attitude authority before thrust.
 
-    Works on squared speeds s_i = Omega_i^2 bounded to [Omega_min^2, Omega_max^2]. In order:
-
-    1. roll/pitch differential r = (-p, -a, p, a), a = U2/(2lb), p = U3/(2lb): if its spread
-       2 max(|a|, |p|) exceeds the span s_max - s_min, scale it into the span (direction kept)
-       and drop yaw;
-    2. yaw differential (-y, y, -y, y), y = U4/(4d): the spread of r + k y is
-       max(|a| + |p| + 2k|y|, 2 max(|a|, |p|)), so the largest yaw fraction that fits the span
-       is k = (span - |a| - |p|) / (2|y|), clipped to [0, 1];
-    3. collective c = U1/(4b): clipped to [s_min - min(d), s_max - max(d)] with d = r + k y, so
-       thrust is what gives way when the attitude torques and the thrust do not fit together
-       (the whole attitude, yaw included, keeps priority over collective thrust).
-
-    ``allocate`` returns plain floats: it sits on the 500 Hz hot path.
+    Works on squared speeds Omega_i^2 bounded to [Omega_min^2, Omega_max^2]; roll/pitch are
+    kept first, yaw gives way next and the collective thrust last (the algorithm:
+    :func:`control.laws.allocate_speeds`, compiled). Saturation flags: :data:`SAT_ROLL_PITCH`,
+    :data:`SAT_YAW`, :data:`SAT_THRUST`.
     """
 
     def __init__(self, params: NominalParams, min_speed_rad_s: float | None = None,
@@ -116,10 +106,8 @@ class Allocator:
         self.params = params
         self.s_min = lo * lo  # [rad^2/s^2]
         self.s_max = hi * hi  # [rad^2/s^2]
-        b = params.thrust_coefficient_n_s2
-        self._inv_4b = 1.0 / (4.0 * b)  # [1/(N s^2)]
-        self._inv_2lb = 1.0 / (2.0 * params.arm_length_m * b)  # [1/(N m s^2)]
-        self._inv_4d = 1.0 / (4.0 * params.drag_torque_coefficient_n_m_s2)  # [1/(N m s^2)]
+        # (5,) bounds and inverse coefficients packed for the compiled allocation
+        self.constants = allocation_constants(params, self.s_min, self.s_max)
 
     def allocate(
         self, u1: float, u2: float, u3: float, u4: float
@@ -130,43 +118,4 @@ class Allocator:
         wrench fits, else the OR of :data:`SAT_ROLL_PITCH`, :data:`SAT_YAW`, :data:`SAT_THRUST`
         for the parts that had to give way (per-axis anti-windup uses it).
         """
-        a = u2 * self._inv_2lb
-        p = u3 * self._inv_2lb
-        y = u4 * self._inv_4d
-        c = u1 * self._inv_4b
-        span = self.s_max - self.s_min
-        saturated = 0
-        aa = abs(a)
-        ap = abs(p)
-        m = aa if aa > ap else ap
-        if 2.0 * m > span:  # 1. roll/pitch alone do not fit: scale them, no yaw
-            k = span / (2.0 * m)
-            a *= k
-            p *= k
-            aa *= k
-            ap *= k
-            y = 0.0
-            saturated = SAT_ROLL_PITCH | SAT_YAW
-        ay = abs(y)
-        if aa + ap + 2.0 * ay > span:  # 2. yaw gives way only when the span cannot hold it
-            y *= max(0.0, (span - aa - ap) / (2.0 * ay))
-            saturated |= SAT_YAW
-        d1 = -p - y
-        d2 = -a + y
-        d3 = p - y
-        d4 = a + y
-        lo = self.s_min - min(d1, d2, d3, d4)
-        hi = self.s_max - max(d1, d2, d3, d4)
-        if c < lo:  # 3. collective gives way
-            c = lo
-            saturated |= SAT_THRUST
-        elif c > hi:
-            c = hi
-            saturated |= SAT_THRUST
-        return (
-            math.sqrt(max(c + d1, 0.0)),
-            math.sqrt(max(c + d2, 0.0)),
-            math.sqrt(max(c + d3, 0.0)),
-            math.sqrt(max(c + d4, 0.0)),
-            saturated,
-        )
+        return allocate_speeds(float(u1), float(u2), float(u3), float(u4), self.constants)

@@ -3,17 +3,31 @@
 Call :meth:`FlightController.update` once per physics tick (default 1 kHz). The position loop
 runs every ``physics_rate_hz / position_rate_hz`` ticks (default 100 Hz), the attitude loop and
 the allocation every ``physics_rate_hz / attitude_rate_hz`` ticks (default 500 Hz); between
-runs the last rotor command is held (zero-order hold), as on the flight board.
+runs the last rotor command is held (zero-order hold), as on the flight board. Each loop run
+is one compiled call (:func:`control.laws.position_period`, :func:`control.laws.attitude_period`).
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
 from control.allocation import Allocator
 from control.attitude import IntegralBacksteppingAttitude, euler_from_quaternion
+from control.laws import (
+    C_ATT_DT,
+    C_POS_DT,
+    H_MANUAL_PITCH,
+    H_MANUAL_ROLL,
+    H_PITCH_D,
+    H_ROLL_D,
+    H_SAT,
+    H_WRENCH,
+    H_YAW_D,
+    attitude_period,
+    cascade_constants,
+    cascade_held,
+    position_period,
+)
 from control.params import AttitudeGains, ControlLimits, NominalParams, PositionGains
 from control.position import IntegralBacksteppingPosition
 from nav.msgs import Setpoint, StateEstimate
@@ -67,32 +81,50 @@ class FlightController:
         self._pos_div = _divisor(physics_rate_hz, position_rate_hz, "position rate")
         if self._pos_div % self._att_div != 0:
             raise ValueError("the position rate must divide the attitude rate")
-        self.attitude_dt = 1.0 / attitude_rate_hz  # [s]
-        self.position_dt = 1.0 / position_rate_hz  # [s]
+        # (4,) mass, gravity, loop periods; (16,) what the loops hold (control.laws H_*)
+        self._constants = cascade_constants(params, 1.0 / attitude_rate_hz, 1.0 / position_rate_hz)
+        self._held = cascade_held()
         self.reset()
+
+    @property
+    def attitude_dt(self) -> float:
+        """Attitude loop period [s]."""
+        return float(self._constants[C_ATT_DT])
+
+    @property
+    def position_dt(self) -> float:
+        """Position loop period [s]."""
+        return float(self._constants[C_POS_DT])
 
     def reset(self) -> None:
         """Zero integrators and held outputs; the next update runs both loops."""
         self.attitude.reset()
         self.position.reset()
         self._tick = 0
-        w0 = 0.0
-        self._speeds = (w0, w0, w0, w0)  # [rad/s] held rotor command
-        self._att_ref = [0.0, 0.0, 0.0]  # [rad] roll_d, pitch_d, yaw_d
-        self._yaw_rate_d = 0.0  # [rad/s]
-        self._az = 0.0  # [m/s^2] desired vertical acceleration
-        self._manual_att = (0.0, 0.0)  # [rad] roll_d, pitch_d in attitude mode
-        self.wrench = (0.0, 0.0, 0.0, 0.0)  # [N, N m, N m, N m] last allocated U1..U4 request
-        self.saturated = 0  # allocation saturation flags (SAT_*) of the last attitude period
+        self._held[:] = 0.0  # reference, a_z, manual attitude, speeds, wrench, flags
+        self._speeds = (0.0, 0.0, 0.0, 0.0)  # [rad/s] held rotor command
 
     def set_attitude_reference(self, roll: float, pitch: float) -> None:
         """Roll and pitch references [rad] used in ``mode="attitude"``."""
-        self._manual_att = (float(roll), float(pitch))
+        self._held[H_MANUAL_ROLL] = float(roll)
+        self._held[H_MANUAL_PITCH] = float(pitch)
 
     @property
     def attitude_reference(self) -> tuple[float, float, float]:
         """(roll_d, pitch_d, yaw_d) [rad] currently tracked by the attitude loop."""
-        return self._att_ref[0], self._att_ref[1], self._att_ref[2]
+        h = self._held
+        return float(h[H_ROLL_D]), float(h[H_PITCH_D]), float(h[H_YAW_D])
+
+    @property
+    def wrench(self) -> tuple[float, float, float, float]:
+        """[N, N m, N m, N m] the last U1..U4 request to the allocation."""
+        u1, u2, u3, u4 = self._held[H_WRENCH : H_WRENCH + 4].tolist()
+        return u1, u2, u3, u4
+
+    @property
+    def saturated(self) -> int:
+        """Allocation saturation flags (control.allocation.SAT_*) of the last attitude period."""
+        return int(self._held[H_SAT])
 
     @property
     def rotor_speeds(self) -> np.ndarray:
@@ -171,59 +203,26 @@ class FlightController:
         self._tick = k + 1
         if k % self._att_div != 0:
             return self._speeds
-        px, py, pz, vx, vy, vz, roll, pitch, yaw, wx, wy, wz = state
         if k % self._pos_div == 0:
             if setpoint is None:
                 raise ValueError("a setpoint is needed on position-loop ticks")
-            xd, yd, zd, vxd, vyd, vzd, axd, ayd, azd, yawd, yawrated = setpoint
-            horizontal = self.mode == "position"
-            az, rd, pd = self.position.update(
-                (px, py, pz),
-                (vx, vy, vz),
-                yaw,
-                (xd, yd, zd),
-                (vxd, vyd, vzd),
-                (axd, ayd, azd),
-                self.position_dt,
-                horizontal,
+            position_period(
+                state,
+                tuple(map(float, setpoint)),  # one compiled signature for any number types
+                self.mode == "position",
+                self.position.chi,
+                self.position.constants,
+                self._constants,
+                self._held,
             )
-            if not horizontal:
-                rd, pd = self._manual_att
-            self._az = az
-            self._att_ref[0] = rd
-            self._att_ref[1] = pd
-            self._att_ref[2] = yawd
-            self._yaw_rate_d = yawrated
-        w1, w2, w3, w4 = self._speeds
-        u2, u3, u4 = self.attitude.update(
-            roll,
-            pitch,
-            yaw,
-            wx,
-            wy,
-            wz,
-            self._att_ref[0],
-            self._att_ref[1],
-            self._att_ref[2],
-            0.0,
-            0.0,
-            self._yaw_rate_d,
-            0.0,
-            0.0,
-            0.0,
-            w2 + w4 - w1 - w3,
-            self.attitude_dt,
-            self.saturated,
+        self._speeds = attitude_period(
+            state,
+            self.attitude.chi,
+            self.attitude.constants,
+            self.allocator.constants,
+            self._constants,
+            self._held,
         )
-        pr = self.params
-        tilt = math.cos(roll) * math.cos(pitch)
-        if tilt < 0.2:  # beyond ~78 deg of tilt the altitude law is meaningless; cap U1
-            tilt = 0.2
-        u1 = pr.mass_kg * (pr.gravity_m_s2 + self._az) / tilt  # eq. (24)
-        o1, o2, o3, o4, sat = self.allocator.allocate(u1, u2, u3, u4)
-        self.saturated = sat
-        self.wrench = (u1, u2, u3, u4)
-        self._speeds = (o1, o2, o3, o4)
         return self._speeds
 
 
