@@ -173,15 +173,11 @@ class FlightController:
         if self._tick % self._att_div != 0:
             self._tick += 1
             return self._speeds
-        qx, qy, qz, qw = _floats(quaternion)
-        roll, pitch, yaw = euler_from_quaternion(qx, qy, qz, qw)
-        px, py, pz = _floats(position)
-        vx, vy, vz = _floats(velocity)
-        wx, wy, wz = _floats(angular_velocity)
+        state = euler_state(position, velocity, quaternion, angular_velocity)
         sp = None
         if self._tick % self._pos_div == 0:
             sp = setpoint_tuple(setpoint)
-        return self.update_euler((px, py, pz, vx, vy, vz, roll, pitch, yaw, wx, wy, wz), sp)
+        return self.update_euler(state, sp)
 
     def update_euler(
         self,
@@ -224,6 +220,23 @@ class FlightController:
             self._held,
         )
         return self._speeds
+
+
+def euler_state(
+    position: np.ndarray,
+    velocity: np.ndarray,
+    quaternion: np.ndarray,
+    angular_velocity: np.ndarray,
+) -> tuple[float, ...]:
+    """The state :meth:`FlightController.update_euler` takes, from (3,) position [m] and
+    velocity [m/s] in W, the (4,) world_from_body quaternion [x, y, z, w] and (3,) body rates
+    [rad/s]: (x, y, z, vx, vy, vz, roll, pitch, yaw, p, q, r) floats, Z-Y-X angles [rad]."""
+    qx, qy, qz, qw = _floats(quaternion)
+    roll, pitch, yaw = euler_from_quaternion(qx, qy, qz, qw)
+    px, py, pz = _floats(position)
+    vx, vy, vz = _floats(velocity)
+    wx, wy, wz = _floats(angular_velocity)
+    return (px, py, pz, vx, vy, vz, roll, pitch, yaw, wx, wy, wz)
 
 
 def setpoint_tuple(sp: Setpoint) -> tuple[float, ...]:

@@ -24,7 +24,7 @@ from typing import Protocol
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from control.flight_controller import FlightController
+from control.flight_controller import FlightController, euler_state, setpoint_tuple
 from maps.grid import OccupancyGrid
 from nav import ekf_models as em
 from nav.mission import Mission
@@ -37,6 +37,7 @@ from nav.msgs import (
     StateEstimate,
 )
 from nav.navigator import Navigator
+from sim.flight_ticks import fly
 from sim.sensors.altimeter import Altimeter
 from sim.sensors.compass import Compass
 from sim.sensors.imu import Imu
@@ -193,12 +194,20 @@ class Simulation:
             "telemetry": r.divisor(r.telemetry_hz, "telemetry rate"),
             "collision": r.divisor(r.collision_hz, "collision rate"),
         }
+        # ticks with none of these events only run the controller and the physics
+        self._event_div = math.gcd(*self._div.values())
         self.dt = 1.0 / r.physics_hz
         self.tick = 0
         self.last_scan: LaserScan | None = None
         self.lidar_enabled = True  # faults may switch sensors off
         self.coverage = float("nan")  # [-] explored fraction, set by a coverage probe
         self._setpoint: Setpoint | None = None
+        # the controller's float views of the latest estimate and setpoint (euler_state,
+        # setpoint_tuple), converted once per new object instead of at every tick
+        self._held_estimate: StateEstimate | None = None
+        self._held_state: tuple[float, ...] = ()
+        self._held_setpoint: Setpoint | None = None
+        self._held_setpoint_tuple: tuple[float, ...] = ()
         self._armed = False
         self._in_contact = False
         self._settled = False  # navigator.finish() done (after the mission finished)
@@ -220,6 +229,7 @@ class Simulation:
             self.step()
             if stop_when_finished and self.mission.finished:
                 break
+            self._coast(n_max)
         if stop_when_finished and self.mission.finished and not self._settled:
             self.navigator.finish()  # landed: the flight software settles its map
             self._settled = True
@@ -234,7 +244,12 @@ class Simulation:
 
     def step(self) -> None:
         """One physics tick (see the module docstring)."""
-        k, t, d = self.tick, self.tick * self.dt, self._div
+        k = self.tick
+        if k % self._event_div:  # no sensor, mission, telemetry or collision event
+            self._fly()
+            self.tick = k + 1
+            return
+        t, d = k * self.dt, self._div
         veh, nav = self.vehicle, self.navigator
         taps = self.taps
         if k % d["imu"] == 0:
@@ -258,11 +273,10 @@ class Simulation:
             nav.add_scan(scan)
             for tap in taps:
                 tap.record_scan(scan)
-        estimate = nav.estimate()
         if k % d["mission"] == 0:
             for hook in self.hooks:
                 hook(self, t)
-            out = self.mission.update(t, estimate, nav.map(), veh.battery.soc)
+            out = self.mission.update(t, nav.estimate(), nav.map(), veh.battery.soc)
             self._setpoint = out.setpoint
             if out.armed and not self._armed:
                 self.controller.reset()
@@ -272,14 +286,50 @@ class Simulation:
             self._armed = out.armed
         if k % d["telemetry"] == 0:
             self._record(t)  # truth and estimate of the same instant, before the step
-        if self._armed and self._setpoint is not None:
-            cmd = self.controller.update(estimate, self._setpoint)
-            veh.step_floats(float(cmd[0]), float(cmd[1]), float(cmd[2]), float(cmd[3]))
-        else:
-            veh.step_floats(0.0, 0.0, 0.0, 0.0)
+        self._fly()
         self.tick += 1
         if k % d["collision"] == 0:
             self._check_collision(t)
+
+    def _fly(self) -> None:
+        """The controller's tick on the current estimate and setpoint, and the physics step
+        (rotors off while disarmed)."""
+        held = self._controller_inputs()
+        if held is None:
+            self.vehicle.step_floats(0.0, 0.0, 0.0, 0.0)
+            return
+        c1, c2, c3, c4 = self.controller.update_euler(*held)
+        self.vehicle.step_floats(c1, c2, c3, c4)
+
+    def _coast(self, n_max: int) -> None:
+        """The ticks from now to the next event tick (at most to tick ``n_max``): in flight,
+        controller and physics in one compiled call (:func:`sim.flight_ticks.fly`, the same
+        states as tick by tick); on the ground or disarmed, tick by tick."""
+        n = min(-self.tick % self._event_div, n_max - self.tick)
+        held = self._controller_inputs() if n > 0 else None
+        while n > 0 and held is not None and not self.vehicle.on_ground:
+            done = fly(self.controller, self.vehicle, held[0], held[1], n)
+            self.tick += done
+            n -= done
+        for _ in range(n):
+            self.step()
+
+    def _controller_inputs(self) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+        """The controller's float views of the current estimate and setpoint
+        (:func:`~control.flight_controller.euler_state`, ``setpoint_tuple``), converted once
+        per new object; None while disarmed."""
+        sp = self._setpoint
+        if not (self._armed and sp is not None):
+            return None
+        est = self.navigator.estimate()
+        if est is not self._held_estimate:
+            self._held_estimate = est
+            self._held_state = euler_state(
+                est.position, est.velocity, est.quaternion, est.angular_velocity
+            )
+        if sp is not self._held_setpoint:
+            self._held_setpoint, self._held_setpoint_tuple = sp, setpoint_tuple(sp)
+        return self._held_state, self._held_setpoint_tuple
 
     # ------------------------------------------------------------------ checks and records
     def _check_collision(self, t: float) -> None:
@@ -381,6 +431,9 @@ def pose_nees(
     q_true = np.asarray(q_true, dtype=float)
     dth = em.rotvec_from_quat(em.quat_multiply(em.quat_conjugate(q_est), q_true))
     e = np.concatenate([np.asarray(p_true) - p_est, dth])
-    idx = np.r_[0:3, 6:9]
-    block = cov[np.ix_(idx, idx)]
+    block = np.asarray(cov).take(_POSE_BLOCK)
     return float(e @ np.linalg.solve(block, e))
+
+
+_POSE = np.r_[0:3, 6:9]  # position and attitude rows of the (15, 15) error covariance
+_POSE_BLOCK = _POSE[:, None] * 15 + _POSE[None, :]  # (6, 6) their block's flat indices

@@ -290,7 +290,8 @@ class Vehicle:
         if rotor_speeds is not None:
             omega = [float(v) for v in rotor_speeds]
             self._omega = np.array(omega)  # (4,) [rad/s], updated in place by the kernel
-            self._line = [tuple(omega)] * self._delay
+            # (delay, 4) ring of the commands in transit [rad/s] (one unused row without delay)
+            self._line = np.tile(self._omega, (max(self._delay, 1), 1))
             self._line_i = 0
         self._omega_dot = (0.0, 0.0, 0.0, 0.0)
         self.on_ground = False
@@ -387,48 +388,45 @@ class Vehicle:
     ) -> None:
         """:meth:`step` with the four commands as floats (the hot path)."""
         h = self.dt if dt is None else dt
-        # --- motor level: quantize, delay, bound
-        lv = self._qlevels
-        if lv:
-            k = (lv - 1) / self._max_speed_full
-            inv = 1.0 / k
-            c1 = round(c1 * k) * inv
-            c2 = round(c2 * k) * inv
-            c3 = round(c3 * k) * inv
-            c4 = round(c4 * k) * inv
-        if self._delay:
-            line = self._line
-            i = self._line_i
-            c1, c2, c3, c4, line[i] = (*line[i], (c1, c2, c3, c4))
-            self._line_i = (i + 1) % self._delay
-        lo = self._min_speed
         h1, h2, h3, h4 = self._max_speeds
-        u1 = 0.0 if c1 <= 0.0 else (lo if c1 < lo else (h1 if c1 > h1 else c1))
-        u2 = 0.0 if c2 <= 0.0 else (lo if c2 < lo else (h2 if c2 > h2 else c2))
-        u3 = 0.0 if c3 <= 0.0 else (lo if c3 < lo else (h3 if c3 > h3 else c3))
-        u4 = 0.0 if c4 <= 0.0 else (lo if c4 < lo else (h4 if c4 > h4 else c4))
+        # --- motor level: quantize, delay, bound (_motor_level)
+        u1, u2, u3, u4, self._line_i = _motor_level(
+            c1, c2, c3, c4, self._qlevels, self._max_speed_full, self._line, self._line_i,
+            self._delay, self._min_speed, h1, h2, h3, h4,
+        )  # fmt: skip
         # --- rotor speeds, wrench, energy and RK4 in one compiled kernel (_step_kernel)
-        if self._tau > 0.0:
-            ec = self._exp_cache
-            if ec is None or ec[0] != h:
-                ec = (h, math.exp(-0.5 * h / self._tau), math.exp(-h / self._tau))
-                self._exp_cache = ec
-            eh, ef, inv_tau = ec[1], ec[2], 1.0 / self._tau
-        else:  # ideal motors: the speed is the command at every stage
-            eh = ef = inv_tau = 0.0
-        x = self._x
-        moved = _step_kernel(x, self._omega, self._energy, self._const, u1, u2, u3, u4, h, eh,
-                             ef, inv_tau, self.on_ground)  # fmt: skip
-        # --- battery bookkeeping (power ~ Omega^3, accumulated by the kernel)
+        eh, ef, inv_tau = self.motor_lag(h)
+        moved = _step_kernel(self._x, self._omega, self._energy, self._const, u1, u2, u3, u4, h,
+                             eh, ef, inv_tau, self.on_ground)  # fmt: skip
         self._steps += 1
-        if self._steps % self.BATTERY_DECIMATION == 0:
+        self.after_steps(h, 1, moved)
+
+    def motor_lag(self, h: float) -> tuple[float, float, float]:
+        """``(exp(-h / (2 tau)), exp(-h / tau), 1 / tau)`` of the motors' first-order lag over a
+        step of ``h`` [s] (zeros for ideal motors: the speed is the command), cached."""
+        if not self._tau > 0.0:
+            return 0.0, 0.0, 0.0
+        ec = self._exp_cache
+        if ec is None or ec[0] != h:
+            ec = (h, math.exp(-0.5 * h / self._tau), math.exp(-h / self._tau))
+            self._exp_cache = ec
+        return ec[1], ec[2], 1.0 / self._tau
+
+    def after_steps(self, h: float, n: int, moved: bool) -> None:
+        """The bookkeeping after ``n`` steps of ``h`` [s] whose step count is already in
+        ``_steps`` (one by :meth:`step_floats`, several by :func:`sim.flight_ticks.fly`, which
+        stops at a battery update or below the floor): the battery when an update is due, the
+        clock, and the ground (``moved``: the last step integrated the rigid body)."""
+        if self._steps % self.BATTERY_DECIMATION == 0:  # power ~ Omega^3, from the kernel
             self._update_battery(h * self.BATTERY_DECIMATION)
-        self.time_s += h
+        for _ in range(n):
+            self.time_s += h
         # --- ground: the kernel left the state alone unless the thrust lifts the weight
         if not moved:
             return
         self.on_ground = False
         fz = self.floor_z
+        x = self._x
         if fz is not None and x[2] < fz:
             sink = -float(x[5])
             self.last_touchdown_speed_m_s = sink
@@ -573,6 +571,31 @@ def _deriv_into(x, thrust, tx, ty, tz, hz, c, out):  # noqa: ANN001, ANN202 (num
     out[12] = (tz - c[_C_IYX] * wx * wy) * c[_C_IZI]
 
 
+def _motor_level(c1, c2, c3, c4, levels, full, line, line_i, delay, lo, h1, h2, h3, h4):  # noqa: ANN001, ANN202, E501
+    """The motor level of four speed commands [rad/s]: rounded to ``levels`` steps over
+    0..``full`` [rad/s] (0: no quantization), delayed ``delay`` steps through the ring
+    ``line`` (delay, 4) (updated in place at row ``line_i``), bounded to ``[lo, h_i]``
+    (a command <= 0 stops the rotor). Returns the four bounded commands and the next
+    ``line_i``."""
+    if levels:
+        k = (levels - 1) / full
+        inv = 1.0 / k
+        c1 = np.rint(c1 * k) * inv
+        c2 = np.rint(c2 * k) * inv
+        c3 = np.rint(c3 * k) * inv
+        c4 = np.rint(c4 * k) * inv
+    if delay:
+        o1, o2, o3, o4 = line[line_i, 0], line[line_i, 1], line[line_i, 2], line[line_i, 3]
+        line[line_i, 0], line[line_i, 1], line[line_i, 2], line[line_i, 3] = c1, c2, c3, c4
+        line_i = (line_i + 1) % delay
+        c1, c2, c3, c4 = o1, o2, o3, o4
+    u1 = 0.0 if c1 <= 0.0 else (lo if c1 < lo else (h1 if c1 > h1 else c1))
+    u2 = 0.0 if c2 <= 0.0 else (lo if c2 < lo else (h2 if c2 > h2 else c2))
+    u3 = 0.0 if c3 <= 0.0 else (lo if c3 < lo else (h3 if c3 > h3 else c3))
+    u4 = 0.0 if c4 <= 0.0 else (lo if c4 < lo else (h4 if c4 > h4 else c4))
+    return u1, u2, u3, u4, line_i
+
+
 def _step_kernel(x, omega, energy, c, u1, u2, u3, u4, h, eh, ef, inv_tau, on_ground):  # noqa: ANN001, ANN202, E501
     """One physics step after the motor level: rotor lag, wrench, energy, ground check, RK4.
 
@@ -652,6 +675,7 @@ if HAVE_NUMBA:
     _jit = njit(cache=True, nogil=True, error_model="numpy")
     _deriv_into = _jit(_deriv_into)
     _step_kernel = _jit(_step_kernel)
+    _motor_level = _jit(_motor_level)
 
 
 def _warm_up_kernel(const: np.ndarray) -> None:

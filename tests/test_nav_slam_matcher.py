@@ -14,6 +14,7 @@ from nav.slam.matcher import (
     _sampled_curvature,
     gauss_newton_level,
     measure_scan_match_scans_per_s,
+    percentile,
     raycast_occupied,
     synthetic_room,
 )
@@ -211,3 +212,12 @@ def test_a_ragged_wall_row_gives_no_information_along_itself() -> None:
     m = ScanMatcher(dmap).match(pts, prior + np.array([0.0, 0.02, 0.0]), prior_std=(0.005, 0.003))
     assert abs(m.pose[0] - 10.0) < 1e-3 and abs(m.pose[1] - 1.5) < 0.01
     assert m.covariance[0, 0] > 0.9 * MatcherConfig().max_std_m ** 2
+
+
+def test_percentile_is_numpys_bit_for_bit():
+    """The partial-sort percentile of the search's angular step equals np.percentile."""
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        values = rng.exponential(size=int(rng.integers(1, 800))) * rng.uniform(0.1, 30.0)
+        for q in (0.0, 5.0, 50.0, 95.0, 100.0, float(rng.uniform(0.0, 100.0))):
+            assert percentile(values, q) == np.percentile(values, q)
