@@ -90,23 +90,11 @@ class IntegralBacksteppingAttitude:
         dt: float,
         freeze: int = 0,
     ) -> tuple[float, float, float]:
-        """Body torques (U2, U3, U4) [N m] for the measured and desired attitude.
-
-        Parameters
-        ----------
-        roll, pitch, yaw
-            Measured Z-Y-X Euler angles of world_from_body [rad].
-        p, q, r
-            Measured body rates in B [rad/s].
-        roll_d, pitch_d, yaw_d, droll_d, ..., ddyaw_d
-            Desired Euler angles [rad] and their first [rad/s] and second [rad/s^2] derivatives.
-        omega_r
-            Signed rotor speed sum O2 + O4 - O1 - O3 [rad/s] (of the last command).
-        dt
-            Loop period [s], for the integrators.
-        freeze
-            Allocation saturation flags of the last period (control.allocation.SAT_*): the
-            roll and pitch integrators hold on SAT_ROLL_PITCH, the yaw integrator on SAT_YAW.
+        """Body torques (U2, U3, U4) [N m] for the measured and desired attitude, updating
+        ``chi``: :func:`control.laws.attitude_torques` with its tuples spread out (roll, pitch,
+        yaw and their body rates p, q, r; the references and their two derivatives) and this
+        loop's integrators and constants. ``freeze`` holds the allocation's saturation flags
+        (control.allocation.SAT_*) of the last period.
         """
         f = float  # one compiled signature, whatever number types the caller passes
         return attitude_torques(

@@ -24,7 +24,7 @@ cost of calls this small.
 The laws live in one module because numba's on-disk cache of a kernel is invalidated only by
 edits of the kernel's own file (numba issue #1833): split across files, the loop periods would
 keep running a cached copy of a law edited elsewhere. The one kernel from another file is
-:func:`nav.angles.wrap_angle`, compiled here as ``_wrap``.
+:func:`nav.angles.wrap_angle` (``wrap_angle_f``).
 
 The operations and their order are those of the earlier pure-Python controller, so numba
 (``fastmath`` off) gives the Python results bit for bit. The one change: the horizontal
@@ -39,7 +39,7 @@ import math
 import numpy as np
 
 from control.params import AttitudeGains, ControlLimits, NominalParams, PositionGains
-from nav.angles import wrap_angle
+from nav.angles import wrap_angle_f
 from nav.jit import kernel
 
 SAT_ROLL_PITCH = 1  # allocation flag: roll/pitch torques were scaled down
@@ -70,8 +70,6 @@ H_SPEEDS = 7  # [rad/s] 7..10: rotor speed command
 H_WRENCH = 11  # [N, N m, N m, N m] 11..14: the last U1..U4 request
 H_SAT = 15  # allocation flags (SAT_*) of the last attitude period
 _H_SIZE = 16
-
-_wrap = kernel(wrap_angle)
 
 
 def backstepping_coefficients(c_a: float, c_b: float, lam: float) -> tuple[float, ...]:
@@ -264,7 +262,7 @@ def attitude_torques(
     dps = (sph * q + cph * r) / cth
     e_roll = eta_d[0] - roll
     e_pitch = eta_d[1] - pitch
-    e_yaw = _wrap(eta_d[2] - yaw)
+    e_yaw = wrap_angle_f(eta_d[2] - yaw)
     # eq. (16) bracket, corrected, and its pitch and yaw counterparts
     ddph = _command(k, _ROLL, e_roll, deta_d[0], ddeta_d[0], dph, chi[0])
     ddth = _command(k, _PITCH, e_pitch, deta_d[1], ddeta_d[1], dth, chi[1])

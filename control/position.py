@@ -52,21 +52,9 @@ class IntegralBacksteppingPosition:
         dt: float,
         horizontal: bool = True,
     ) -> tuple[float, float, float]:
-        """Desired (vertical acceleration a_z [m/s^2], roll_d [rad], pitch_d [rad]).
-
-        Parameters
-        ----------
-        pos, vel
-            Measured position [m] and velocity [m/s] in W.
-        yaw
-            Measured yaw [rad].
-        pos_d, vel_d, acc_d
-            Setpoint position [m], velocity [m/s] and acceleration [m/s^2] in W.
-        dt
-            Loop period [s].
-        horizontal
-            False: x/y loops off (level attitude requested, their integrators held).
-        """
+        """Desired (vertical acceleration a_z [m/s^2], roll_d [rad], pitch_d [rad]), updating
+        ``chi``: :func:`control.laws.position_commands` (its parameters are these) with this
+        loop's integrators and constants."""
         return position_commands(
             _vec3(pos),
             _vec3(vel),

@@ -7,6 +7,8 @@ from typing import TypeVar
 
 import numpy as np
 
+from nav.jit import kernel
+
 A = TypeVar("A", float, np.ndarray)
 
 TWO_PI = 2.0 * math.pi
@@ -15,6 +17,9 @@ TWO_PI = 2.0 * math.pi
 def wrap_angle(a: A) -> A:
     """Angle(s) wrapped to [-pi, pi) [rad]; a float stays a float, an array an array."""
     return (a + math.pi) % TWO_PI - math.pi
+
+
+wrap_angle_f = kernel(wrap_angle)  # the compiled scalar form, for the numba kernels
 
 
 def yaw_from_quaternion(q: np.ndarray) -> np.ndarray:

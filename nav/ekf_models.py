@@ -27,10 +27,8 @@ import math
 
 import numpy as np
 
-from nav.angles import wrap_angle
+from nav.angles import wrap_angle, wrap_angle_f
 from nav.jit import kernel
-
-_wrap = kernel(wrap_angle)  # the scalar form, for the kernels
 
 # Slices of the error state.
 P_ = slice(0, 3)  # position error [m]
@@ -762,7 +760,7 @@ def _compass(
     uy = r10 * mx + r11 * my + r12 * mz
     h2 = ux * ux + uy * uy
     y = np.empty(1)
-    y[0] = _wrap(math.atan2(ux, uy) - declination)
+    y[0] = wrap_angle_f(math.atan2(ux, uy) - declination)
     # R [m]x, first two rows: row i of R times the columns of [m]x
     a0, a1, a2 = r01 * mz - r02 * my, r02 * mx - r00 * mz, r00 * my - r01 * mx
     b0, b1, b2 = r11 * mz - r12 * my, r12 * mx - r10 * mz, r10 * my - r11 * mx
