@@ -56,6 +56,7 @@ class Frontier:
     cost_m: float = math.inf  # [m] path cost from the vehicle to goal_xy (8-connected grid)
     gain_m2: float = 0.0  # [m^2] unknown area visible from goal_xy within sensor range
     utility: float = 0.0  # [-] strategy score (higher is better)
+    margin_m: float = math.nan  # [m] safety margin the goal was found reachable with
 
     @property
     def reachable(self) -> bool:
@@ -189,6 +190,12 @@ class FrontierExplorer:
         only) [-].
     viewpoint_radius_m
         Utility only: the viewpoints lie within this distance of the centroid [m].
+    narrow_margin_m
+        Both strategies: when no frontier is worth a trip with ``margin_m``, the frontiers
+        are evaluated again with this thinner margin: the pockets behind passages narrower
+        than the vehicle plus twice ``margin_m`` (the slot between a desk and a wall) are
+        explored last, with the goal's ``margin_m`` telling the planner (None: no second
+        pass) [m].
     """
 
     robot_radius_m: float = 0.25  # [m]
@@ -208,6 +215,7 @@ class FrontierExplorer:
     min_gain_m2: float = 0.5  # [m^2] frontiers seeing less unknown area are explored
     n_viewpoints: int = 8  # [-]
     viewpoint_radius_m: float = 1.5  # [m]
+    narrow_margin_m: float | None = None  # [m] second pass's margin (None: no second pass)
     blacklisted: list[np.ndarray] = field(default_factory=list)  # (2,) goals in W [m]
 
     def __post_init__(self) -> None:
@@ -221,16 +229,19 @@ class FrontierExplorer:
         position_xy: np.ndarray | None = None,
         heading_xy: np.ndarray | None = None,
         current: Frontier | None = None,
+        margin_m: float | None = None,
     ) -> list[Frontier]:
         """Frontiers of ``grid``; with ``position_xy`` (2,) [m] each one gets a goal, its path
-        cost, gain and utility (unreachable ones keep ``goal_xy=None`` or ``cost_m=inf``).
+        cost, gain and utility (unreachable ones keep ``goal_xy=None`` or ``cost_m=inf``) in
+        the configuration space of ``margin_m`` [m] (None: the explorer's ``margin_m``).
         ``heading_xy`` (2,) is the direction of travel (None: at rest) and ``current`` the
         goal being flown to; both only change the utility strategy's scores."""
         fmask = frontier_mask(grid)
         min_cells = max(int(math.ceil(self.min_frontier_m / grid.resolution)), 1)
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(
+        n, cc, stats, _ = cv2.connectedComponentsWithStats(
             fmask.astype(np.uint8), connectivity=8, ltype=cv2.CV_32S
         )
+        labels = np.asarray(cc, dtype=np.int32)
         small = np.zeros(n, dtype=bool)
         small[1:] = stats[1:, cv2.CC_STAT_AREA] < min_cells
         # split long frontiers into square tiles of max_frontier_m: the centroid of a long or
@@ -257,7 +268,8 @@ class FrontierExplorer:
         if position_xy is None or not base:
             return base
         pos = np.asarray(position_xy, dtype=float)
-        return self._evaluate(grid, labels, keep, base, pos, heading_xy, current)
+        margin = self.margin_m if margin_m is None else margin_m
+        return self._evaluate(grid, labels, keep, base, pos, margin, heading_xy, current)
 
     def _evaluate(
         self,
@@ -266,13 +278,14 @@ class FrontierExplorer:
         keep: list[int],
         base: list[Frontier],
         position_xy: np.ndarray,
+        margin_m: float,
         heading_xy: np.ndarray | None = None,
         current: Frontier | None = None,
     ) -> list[Frontier]:
         res = grid.resolution
-        pad = int(math.ceil((self.robot_radius_m + self.margin_m) / res)) + 2
+        pad = int(math.ceil((self.robot_radius_m + margin_m) / res)) + 2
         sub, x0, y0 = crop_grid(grid, ~grid.unknown_mask(), pad)
-        cs = ConfigurationSpace(sub, self.robot_radius_m, self.margin_m)
+        cs = ConfigurationSpace(sub, self.robot_radius_m, margin_m)
         cost = self._cost_to_go(cs, position_xy)
         reach = np.isfinite(cost)
         labels = labels[y0 : y0 + sub.height, x0 : x0 + sub.width]
@@ -321,7 +334,9 @@ class FrontierExplorer:
                 if current is not None and current.goal_xy is not None:
                     if np.hypot(*(gi - current.goal_xy)) <= 0.5 * self.max_frontier_m:
                         util *= self.keep_bonus
-            out.append(Frontier(fr.size_cells, fr.centroid_xy, gi, costs[i], gains[i], util))
+            out.append(
+                Frontier(fr.size_cells, fr.centroid_xy, gi, costs[i], gains[i], util, margin_m)
+            )
         return out
 
     def _best_viewpoint(
@@ -417,10 +432,22 @@ class FrontierExplorer:
         heading_xy: np.ndarray | None = None,
         current: Frontier | None = None,
     ) -> Frontier | None:
-        """The frontier to fly to next (its ``goal_xy`` is the target), or None when no
-        reachable, non-blacklisted frontier remains (exploration is complete).
+        """The frontier to fly to next (its ``goal_xy`` is the target, its ``margin_m`` the
+        safety margin to plan with), or None when no reachable, non-blacklisted frontier
+        remains with ``margin_m`` nor with ``narrow_margin_m`` (exploration is complete).
         ``heading_xy`` (2,): direction of travel; ``current``: the goal flown to so far."""
-        frs = self.frontiers(grid, position_xy, heading_xy, current)
+        margins = [self.margin_m]
+        if self.narrow_margin_m is not None and self.narrow_margin_m < self.margin_m:
+            margins.append(self.narrow_margin_m)
+        for margin in margins:
+            goal = self._best_goal(self.frontiers(grid, position_xy, heading_xy, current, margin))
+            if goal is not None:
+                return goal
+        return None
+
+    def _best_goal(self, frs: list[Frontier]) -> Frontier | None:
+        """The reachable frontier of ``frs`` with the best utility whose goal is farther than
+        ``reached_m`` (closer ones are blacklisted), or None."""
         candidates = [f for f in frs if f.reachable]
         for f in sorted(candidates, key=lambda f: -f.utility):
             if f.goal_xy is not None and f.cost_m < self.reached_m:

@@ -127,6 +127,10 @@ class PlanningConfig:
     plan_effort: int = DEFAULT_EFFORT  # [-] OMPL motion checks per query after a first solution
     goal_tolerance_m: float = 0.2  # [m] a goal this close counts as reached
     check_margin_m: float = 0.1  # [m] margin of the blocked-path check (< margin_m)
+    # [m] exploration's second pass: once no frontier is worth a trip with margin_m, the
+    # pockets behind narrower passages are explored with this margin, and their paths are
+    # checked with half of it (see FrontierExplorer.narrow_margin_m)
+    narrow_margin_m: float = 0.1
 
 
 class _PlanningTask:
@@ -153,10 +157,23 @@ class _PlanningTask:
         if grid is not self._grid:
             self._grid, self._planners = grid, {}
 
-    def _plan(self, grid: OccupancyGrid | None, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    def _plan(
+        self,
+        grid: OccupancyGrid | None,
+        start: np.ndarray,
+        goal: np.ndarray,
+        margin_m: float | None = None,
+    ) -> np.ndarray:
+        """(n, 2) a path from ``start`` to ``goal`` [m] on ``grid`` with ``margin_m`` [m]
+        (default: the planning margin)."""
         if grid is None:
             raise MissionError("no map to plan on")
-        return self._planner_for(grid).plan(start[:2], goal[:2], self.planning.plan_effort)
+        planner = self._planner_for(grid, margin_m)
+        return planner.plan(start[:2], goal[:2], self.planning.plan_effort)
+
+    def _check_margin(self) -> float:
+        """Margin [m] of the blocked-path check of the current path."""
+        return self.planning.check_margin_m
 
     def path_blocked(self, path: np.ndarray, grid: OccupancyGrid | None) -> bool:
         """True when the remaining ``path`` (n, 3) [m] crosses blocked space of the new map.
@@ -171,7 +188,7 @@ class _PlanningTask:
         self._use_map(grid)
         cfg = self.planning
         xy = np.asarray(path, dtype=float)[:, :2]
-        cs, g = window_cspace(grid, xy, cfg.robot_radius_m, cfg.check_margin_m)
+        cs, g = window_cspace(grid, xy, cfg.robot_radius_m, self._check_margin())
         if not cs.grid_point_free(float(g[0, 0]), float(g[0, 1])):
             g = g[1:]
         return len(g) >= 2 and not cs.grid_path_is_free(g)
@@ -309,7 +326,7 @@ class ExploreTask(_PlanningTask):
                 self.goal = self._path = None
                 return None
             try:
-                path = self._plan(grid, position, np.asarray(goal.goal_xy))
+                path = self._plan(grid, position, np.asarray(goal.goal_xy), goal.margin_m)
             except MissionError:
                 self.explorer.blacklist(np.asarray(goal.goal_xy))
                 continue
@@ -325,6 +342,14 @@ class ExploreTask(_PlanningTask):
             return np.column_stack([path, np.full(len(path), math.nan)])
         self.goal = self._path = None
         return None
+
+    def _check_margin(self) -> float:
+        """The check margin, or half the goal's margin when that is thinner (a goal of the
+        explorer's second pass, behind a narrow passage)."""
+        check = self.planning.check_margin_m
+        if self.goal is None or math.isnan(self.goal.margin_m):
+            return check
+        return min(check, 0.5 * self.goal.margin_m)
 
     def path_blocked(self, path: np.ndarray, grid: OccupancyGrid | None) -> bool:
         """Blocked (see :meth:`_PlanningTask.path_blocked`), or the goal has been seen on the

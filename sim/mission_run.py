@@ -31,7 +31,10 @@ def explore_task(strategy: str = "utility") -> ExploreTask:
     planner does."""
     p = PlanningConfig()
     explorer = FrontierExplorer(
-        robot_radius_m=p.robot_radius_m, margin_m=p.margin_m, strategy=strategy
+        robot_radius_m=p.robot_radius_m,
+        margin_m=p.margin_m,
+        strategy=strategy,
+        narrow_margin_m=p.narrow_margin_m,
     )
     return ExploreTask(explorer, p)
 

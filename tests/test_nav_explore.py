@@ -304,3 +304,36 @@ def test_a_pocket_seen_too_little_from_the_nearest_cell_gets_a_viewpoint() -> No
     # the baseline keeps the nearest cell (Yamauchi's rule, no viewpoints)
     nearest = FrontierExplorer(strategy="nearest", min_gain_m2=0.55)
     assert nearest.next_goal(grid, here) is None
+
+
+def test_a_pocket_behind_a_narrow_passage_is_explored_last_with_the_narrow_margin() -> None:
+    from nav.mission import ExploreTask, PlanningConfig
+
+    grid = closet_and_hall()
+    p = grid.prob
+    p[cells(4.5) : cells(5.5), cells(12) : cells(12.2)] = 1.0
+    p[cells(4.6) : cells(5.4), cells(12) : cells(12.2)] = 0.0  # a 0.8 m door in the right wall
+    # behind it a 0.8 m wide closet running up along the wall; its top (y 5.4 to 7.5 m, 1.7
+    # m^2) is unknown and hidden from the room: through the door one sees its far wall
+    p[cells(4.4) : cells(7.7), cells(12.2) : cells(13.2)] = 1.0
+    p[cells(4.6) : cells(5.4), cells(12.2) : cells(13.0)] = 0.0
+    p[cells(5.4) : cells(7.5), cells(12.2) : cells(13.0)] = U
+    pos = np.array([3.5, 3.0])
+    # margin 0.2: the door needs 2 (0.25 + 0.2) = 0.9 m; margin 0.1: 0.7 m
+    wide = FrontierExplorer(margin_m=0.2)
+    wide.blacklist(np.array([3.5, 1.9]))  # the closet below is done
+    assert wide.next_goal(grid, pos) is None
+    ex = FrontierExplorer(margin_m=0.2, narrow_margin_m=0.1, blacklisted=list(wide.blacklisted))
+    goal = ex.next_goal(grid, pos)
+    assert goal is not None and goal.margin_m == 0.1 and goal.gain_m2 > 1.0
+    assert 12.2 < goal.goal_xy[0] < 13.0 and 4.6 < goal.goal_xy[1] < 5.5  # in the closet
+    # while a frontier is worth a trip with the wide margin, it goes first
+    first = FrontierExplorer(margin_m=0.2, narrow_margin_m=0.1).next_goal(grid, pos)
+    assert first is not None and first.margin_m == 0.2 and first.goal_xy[1] < 2.5
+    # the task plans through the door with the narrow margin and checks with half of it
+    task = ExploreTask(ex, PlanningConfig(margin_m=0.2, check_margin_m=0.1))
+    path = task.next_path(np.array([*pos, 1.0]), grid)
+    assert path is not None and path[-1, 0] > 12.2
+    assert task._check_margin() == pytest.approx(0.05)
+    assert not task.path_blocked(path, grid)
+    assert Planner(grid, 0.25, 0.2).path_is_blocked(path)
