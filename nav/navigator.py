@@ -342,6 +342,11 @@ class SlamLocalizer:
             self._grid_stamp = self._stamp
         return self._grid
 
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """(S,) every scan's stamp [s] and (S, 3) its pose [m, m, rad] in the map frame from
+        the pose graph's latest optimization (after :meth:`finish`: the final trajectory)."""
+        return np.array(self.slam.stamps, dtype=float), self.slam.poses()
+
     def finish(self) -> None:
         """Landed: optimize the pose graph with every loop closure found (they are applied
         in batches during the flight) and rebuild the whole map from the optimized poses, as

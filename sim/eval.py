@@ -62,6 +62,7 @@ CSV_FIELDS = (
     "map_precision",
     "map_recall",
     "coverage",
+    "slam_ate_rmse_m",
     "collisions",
     "completed",
     "safe",
@@ -117,6 +118,7 @@ class RunResult:
     map_precision: float = math.nan  # [-] (mapping runs)
     map_recall: float = math.nan  # [-] (mapping runs)
     coverage: float = math.nan  # [-] (mapping runs)
+    slam_ate_rmse_m: float = math.nan  # [m] the SLAM's final trajectory (mapping runs)
     collisions: int = 0  # [-]
     completed: bool = False  # the mission reported success
     safe: bool = False  # landed with no collision and no hard touchdown
@@ -311,7 +313,7 @@ def _run_into(spec: RunSpec, result: RunResult) -> None:
         with staged_output_dir(spec.out_dir) as stage:
             write_run_outputs(stage, sim, rec, metrics, replay)
     for name in ("ate_rmse_m", "max_error_m", "yaw_rmse_deg", "nees_mean", "fault_ate_rmse_m",
-                 "map_precision", "map_recall", "coverage"):  # fmt: skip
+                 "map_precision", "map_recall", "coverage", "slam_ate_rmse_m"):  # fmt: skip
         v = metrics.get(name)
         setattr(result, name, float(v) if v is not None else math.nan)
     result.collisions = int(metrics["collisions"])
@@ -578,6 +580,7 @@ def _check_batch(out_dir: Path, runs: list[RunSpec]) -> None:
 # --------------------------------------------------------------------------------- summary
 def _stats(rows: Sequence[RunResult]) -> dict[str, Any]:
     ate = np.array([r.ate_rmse_m for r in rows if not math.isnan(r.ate_rmse_m)])
+    slam = np.array([r.slam_ate_rmse_m for r in rows if not math.isnan(r.slam_ate_rmse_m)])
     return {
         "runs": len(rows),
         "failed_runs": sum(r.crashed for r in rows),
@@ -588,6 +591,7 @@ def _stats(rows: Sequence[RunResult]) -> dict[str, Any]:
         "ate_rmse_m_median": float(np.median(ate)) if ate.size else math.nan,
         "ate_rmse_m_mean": float(np.mean(ate)) if ate.size else math.nan,
         "ate_rmse_m_max": float(np.max(ate)) if ate.size else math.nan,
+        "slam_ate_rmse_m_median": float(np.median(slam)) if slam.size else math.nan,
         "failures": [
             f"{r.map} seed {r.seed}{' (faults)' if r.faults else ''}: {r.failure}"
             for r in rows

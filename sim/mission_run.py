@@ -17,11 +17,13 @@ import numpy as np
 from maps.io import MapFile
 from nav.explore import FrontierExplorer
 from nav.mission import ExploreTask, PlanningConfig, Task
+from nav.navigator import SlamLocalizer
 from sim.faults import FaultSpec, fault_window_ate, install_faults
 from sim.map_quality import MapScorer
 from sim.run_outputs import run_metrics
 from sim.runner import Simulation, Subscriber
 from sim.scenario import ScenarioConfig, build_simulation
+from sim.trajectory import ate_at_stamps
 
 RETURN_MARGIN_S = 240.0  # [s] simulated time allowed after an exploration deadline
 
@@ -104,7 +106,10 @@ class MissionRun:
 
     def metrics(self) -> dict[str, Any]:
         """metrics.json of the run so far: trajectory errors, health, energy, faults, and for
-        SLAM runs the map's coverage, precision and recall (with coverage over time)."""
+        SLAM runs the map's coverage, precision and recall (with coverage over time) and
+        ``slam_ate_rmse_m``: the SLAM's own trajectory (every scan's pose after the latest
+        pose-graph optimization; after landing, with every loop closure) against the truth,
+        where ``ate_rmse_m`` is the estimate flown on, as it was at each instant."""
         sim, cfg = self.sim, self.cfg
         rec = sim.record
         metrics = run_metrics(sim, rec)
@@ -124,4 +129,9 @@ class MissionRun:
             metrics["coverage_over_time"] = self.coverage.samples + [
                 [round(rec.sim_time_s, 2), round(q.coverage, 4)]
             ]
+            loc = sim.navigator.localizer
+            if isinstance(loc, SlamLocalizer):
+                stamps, poses = loc.trajectory()
+                ate = ate_at_stamps(rec.trajectory("truth"), stamps, poses[:, :2])
+                metrics["slam_ate_rmse_m"] = round(ate, 4)
         return metrics

@@ -6,6 +6,7 @@ TUM format (what evo reads): one pose per line, ``t x y z qx qy qz qw``, space s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,6 +76,20 @@ def associate(
     best = cand[np.argmin(dt, axis=0), np.arange(len(ref))]
     ok = np.abs(est.t[best] - ref.t) <= max_dt
     return np.nonzero(ok)[0], best[ok]
+
+
+def ate_at_stamps(ref: Trajectory, stamps: np.ndarray, xy: np.ndarray) -> float:
+    """Horizontal position RMSE [m] of the (n, 2) positions ``xy`` at ``stamps`` (n,) [s]
+    against ``ref`` linearly interpolated there (no alignment: the shared map frame); poses
+    outside ``ref``'s time span are left out (nan when none is inside)."""
+    t = np.asarray(stamps, dtype=float)
+    inside = (t >= ref.t[0]) & (t <= ref.t[-1])
+    if not inside.any():
+        return math.nan
+    t, est = t[inside], np.asarray(xy, dtype=float)[inside]
+    rx = np.interp(t, ref.t, ref.position[:, 0])
+    ry = np.interp(t, ref.t, ref.position[:, 1])
+    return float(np.sqrt(np.mean((est[:, 0] - rx) ** 2 + (est[:, 1] - ry) ** 2)))
 
 
 @dataclass(frozen=True)

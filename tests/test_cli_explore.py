@@ -47,6 +47,7 @@ def test_explore_completes_above_a_coverage_bound_without_collision(runs) -> Non
     assert m["coverage"] > 0.9
     assert m["map_precision"] > 0.9 and m["map_recall"] > 0.9
     assert m["ate_rmse_m"] < 0.08
+    assert 0.0 < m["slam_ate_rmse_m"] < 0.08  # the SLAM's final trajectory
     cov = np.array(m["coverage_over_time"])
     assert np.all(np.diff(cov[:, 0]) > 0) and cov[-1, 1] == m["coverage"]
     # it came home: the last estimated pose is near the start

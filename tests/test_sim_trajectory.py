@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from maps.errors import BadInputError
-from sim.trajectory import Trajectory, read_tum, trajectory_error, write_tum
+from sim.trajectory import Trajectory, ate_at_stamps, read_tum, trajectory_error, write_tum
 
 
 def _circle(n: int = 200) -> Trajectory:
@@ -32,6 +32,17 @@ def test_known_offset_gives_known_ate():
     assert err.ate_rmse_m == pytest.approx(0.05, abs=1e-9)
     assert err.z_rmse_m == pytest.approx(0.02, abs=1e-9)
     assert err.yaw_rmse_deg == pytest.approx(0.0, abs=1e-9)
+
+
+def test_ate_at_stamps_interpolates_the_reference():
+    # a straight line at 1 m/s: at t = 0.5, 2.25 the truth is at x = 0.5, 2.25
+    t = np.arange(0.0, 5.0, 1.0)
+    ref = Trajectory(
+        t, np.column_stack([t, np.zeros(5), np.ones(5)]), np.tile([0, 0, 0, 1.0], (5, 1))
+    )
+    est = np.array([[0.5 + 0.03, 0.04], [2.25, -0.05], [7.0, 9.0]])  # the last after the span
+    assert ate_at_stamps(ref, np.array([0.5, 2.25, 6.0]), est) == pytest.approx(0.05)
+    assert np.isnan(ate_at_stamps(ref, np.array([-1.0]), est[:1]))
 
 
 def test_alignment_removes_a_rigid_transform():
