@@ -196,6 +196,10 @@ class FrontierExplorer:
         than the vehicle plus twice ``margin_m`` (the slot between a desk and a wall) are
         explored last, with the goal's ``margin_m`` telling the planner (None: no second
         pass) [m].
+    narrow_min_gain_m2
+        Both strategies: a second-pass goal must see at least this much unknown area (a
+        small room's worth): a flight along obstacles with the thinner margin is worth it for
+        a pocket, not for the specks ``min_gain_m2`` lets through [m^2].
     """
 
     robot_radius_m: float = 0.25  # [m]
@@ -216,6 +220,7 @@ class FrontierExplorer:
     n_viewpoints: int = 8  # [-]
     viewpoint_radius_m: float = 1.5  # [m]
     narrow_margin_m: float | None = None  # [m] second pass's margin (None: no second pass)
+    narrow_min_gain_m2: float = 4.0  # [m^2] a second-pass goal sees at least this much
     blacklisted: list[np.ndarray] = field(default_factory=list)  # (2,) goals in W [m]
 
     def __post_init__(self) -> None:
@@ -436,19 +441,21 @@ class FrontierExplorer:
         safety margin to plan with), or None when no reachable, non-blacklisted frontier
         remains with ``margin_m`` nor with ``narrow_margin_m`` (exploration is complete).
         ``heading_xy`` (2,): direction of travel; ``current``: the goal flown to so far."""
-        margins = [self.margin_m]
+        passes = [(self.margin_m, self.min_gain_m2)]
         if self.narrow_margin_m is not None and self.narrow_margin_m < self.margin_m:
-            margins.append(self.narrow_margin_m)
-        for margin in margins:
-            goal = self._best_goal(self.frontiers(grid, position_xy, heading_xy, current, margin))
+            passes.append((self.narrow_margin_m, self.narrow_min_gain_m2))
+        for margin, min_gain in passes:
+            frs = self.frontiers(grid, position_xy, heading_xy, current, margin)
+            goal = self._best_goal(frs, min_gain)
             if goal is not None:
                 return goal
         return None
 
-    def _best_goal(self, frs: list[Frontier]) -> Frontier | None:
-        """The reachable frontier of ``frs`` with the best utility whose goal is farther than
-        ``reached_m`` (closer ones are blacklisted), or None."""
-        candidates = [f for f in frs if f.reachable]
+    def _best_goal(self, frs: list[Frontier], min_gain_m2: float) -> Frontier | None:
+        """The reachable frontier of ``frs`` seeing at least ``min_gain_m2`` [m^2] with the
+        best utility whose goal is farther than ``reached_m`` (closer ones are blacklisted),
+        or None."""
+        candidates = [f for f in frs if f.reachable and f.gain_m2 >= min_gain_m2]
         for f in sorted(candidates, key=lambda f: -f.utility):
             if f.goal_xy is not None and f.cost_m < self.reached_m:
                 # the vehicle is at this goal and the frontier is still there: it cannot be

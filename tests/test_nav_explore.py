@@ -323,9 +323,14 @@ def test_a_pocket_behind_a_narrow_passage_is_explored_last_with_the_narrow_margi
     wide = FrontierExplorer(margin_m=0.2)
     wide.blacklist(np.array([3.5, 1.9]))  # the closet below is done
     assert wide.next_goal(grid, pos) is None
-    ex = FrontierExplorer(margin_m=0.2, narrow_margin_m=0.1, blacklisted=list(wide.blacklisted))
+    ex = FrontierExplorer(margin_m=0.2, narrow_margin_m=0.1, narrow_min_gain_m2=1.0,
+                          blacklisted=list(wide.blacklisted))  # fmt: skip
     goal = ex.next_goal(grid, pos)
     assert goal is not None and goal.margin_m == 0.1 and goal.gain_m2 > 1.0
+    # a pocket smaller than the second pass's minimum gain is not worth the tight flight
+    small = FrontierExplorer(margin_m=0.2, narrow_margin_m=0.1, narrow_min_gain_m2=3.0,
+                             blacklisted=list(wide.blacklisted))  # fmt: skip
+    assert goal.gain_m2 < 3.0 and small.next_goal(grid, pos) is None
     assert 12.2 < goal.goal_xy[0] < 13.0 and 4.6 < goal.goal_xy[1] < 5.5  # in the closet
     # while a frontier is worth a trip with the wide margin, it goes first
     first = FrontierExplorer(margin_m=0.2, narrow_margin_m=0.1).next_goal(grid, pos)
