@@ -241,6 +241,17 @@ class FrontierExplorer:
         the configuration space of ``margin_m`` [m] (None: the explorer's ``margin_m``).
         ``heading_xy`` (2,) is the direction of travel (None: at rest) and ``current`` the
         goal being flown to; both only change the utility strategy's scores."""
+        labels, keep, base = self._tiles(grid)
+        if position_xy is None or not base:
+            return base
+        pos = np.asarray(position_xy, dtype=float)
+        margin = self.margin_m if margin_m is None else margin_m
+        return self._evaluate(grid, labels, keep, base, pos, margin, heading_xy, current)
+
+    def _tiles(self, grid: OccupancyGrid) -> tuple[np.ndarray, list[int], list[Frontier]]:
+        """The frontiers of ``grid`` before any goal (they do not depend on the margin):
+        (H, W) int32 tile labels (0: none), the labels ``keep`` of the tiles large enough,
+        and their Frontier (size and centroid) in the same order."""
         fmask = frontier_mask(grid)
         min_cells = max(int(math.ceil(self.min_frontier_m / grid.resolution)), 1)
         n, cc, stats, _ = cv2.connectedComponentsWithStats(
@@ -253,7 +264,7 @@ class FrontierExplorer:
         # ring-shaped frontier can lie far from any of its cells
         ys, xs = np.nonzero((labels > 0) & ~small[labels])
         if ys.size == 0:
-            return []
+            return labels, [], []
         tile = max(int(round(self.max_frontier_m / grid.resolution)), 1)
         ntx = grid.width // tile + 1
         nty = grid.height // tile + 1
@@ -269,12 +280,7 @@ class FrontierExplorer:
             Frontier(int(sizes[k - 1]), grid.grid_to_world(np.array([cx[k - 1], cy[k - 1]])))
             for k in keep
         ]
-        labels = chunk
-        if position_xy is None or not base:
-            return base
-        pos = np.asarray(position_xy, dtype=float)
-        margin = self.margin_m if margin_m is None else margin_m
-        return self._evaluate(grid, labels, keep, base, pos, margin, heading_xy, current)
+        return chunk, keep, base
 
     def _evaluate(
         self,
@@ -441,11 +447,15 @@ class FrontierExplorer:
         safety margin to plan with), or None when no reachable, non-blacklisted frontier
         remains with ``margin_m`` nor with ``narrow_margin_m`` (exploration is complete).
         ``heading_xy`` (2,): direction of travel; ``current``: the goal flown to so far."""
+        labels, keep, base = self._tiles(grid)  # once: the passes differ in their goals
+        if not base:
+            return None
+        pos = np.asarray(position_xy, dtype=float)
         passes = [(self.margin_m, self.min_gain_m2)]
         if self.narrow_margin_m is not None and self.narrow_margin_m < self.margin_m:
             passes.append((self.narrow_margin_m, self.narrow_min_gain_m2))
         for margin, min_gain in passes:
-            frs = self.frontiers(grid, position_xy, heading_xy, current, margin)
+            frs = self._evaluate(grid, labels, keep, base, pos, margin, heading_xy, current)
             goal = self._best_goal(frs, min_gain)
             if goal is not None:
                 return goal
