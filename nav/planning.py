@@ -333,7 +333,7 @@ class ConfigurationSpace:
         ok = ok3.reshape(h * w, len(moves))
         offsets = np.array([dy * w + dx for dx, dy, _ in moves], dtype=np.int64)
         costs = np.array([math.hypot(dx, dy) for dx, dy, _ in moves])
-        rows, ks = np.nonzero(ok)
+        rows, ks = np.divmod(np.flatnonzero(ok), len(moves))  # np.nonzero(ok), faster
         indices = (rows + offsets[ks]).astype(np.int32)
         indptr = np.zeros(h * w + 1, dtype=np.int64)
         np.cumsum(ok.sum(axis=1), out=indptr[1:])
