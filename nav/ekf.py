@@ -72,7 +72,14 @@ class EkfConfig:
     altimeter_timeout: float = 1.0  # [s] same for the altimeter (out of range counts as usable)
     pose_timeout: float = 1.0  # [s] same for scan-match poses
     required_sensors: tuple[str, ...] = SENSORS  # sensors whose health the overall flag needs
-    max_horizontal_std: float = 0.5  # [m] larger horizontal position std: unhealthy
+    # [m] larger horizontal position std: unhealthy. 1 m since the consider update below:
+    # with it the std along a rack aisle grows honestly, and at 0.5 m one of four whole
+    # warehouse explores landed in an aisle, its error there 27-37 cm (docs/ekf.md)
+    max_horizontal_std: float = 1.0
+    # a pose measurement's horizontal direction with a std above this (a scan matched along
+    # a corridor or a rack aisle) is a consider direction: the update moves neither the
+    # position nor the velocity along it (0: off; see _consider_gain)
+    pose_consider_std: float = 1.0  # [m]
     # rotor drag in flight (0: not fused): the accelerometer's body x/y reading is -mu v_B
     drag_per_mass: tuple[float, float] = (0.0, 0.0)  # [1/s] mu = k/m along x_B, y_B
     drag_window_s: float = 0.05  # [s] readings averaged into one update
@@ -183,6 +190,32 @@ class _Step:
     gyro: np.ndarray
     accel: np.ndarray
     events: list[tuple[float, str, object]] = field(default_factory=list)
+
+
+def _consider_gain(K: np.ndarray, R: np.ndarray, consider_std: float) -> np.ndarray:
+    """The (15, 3) gain ``K`` of a pose update with its position (dp) and velocity (dv) rows
+    cleared along each horizontal unit direction ``d`` in which the (3, 3) measurement noise
+    ``R`` has a std above ``consider_std`` [m]: ``K_p <- (I - d d^T) K_p``, the same for K_v
+    (a Schmidt "consider" update; the Joseph form of :func:`nav.ekf_models.update` keeps P
+    consistent with any gain).
+
+    Measured cause: along a rack aisle the scan leaves the position along the aisle to the
+    prior (std capped at 10 m), but the direction it reports is 1 deg off the aisle, from
+    the ragged map. The measurement then constrains ``y - 0.02 x``, and with the filter's
+    x far less certain than its y, a y innovation moves x by a multiple of itself (the test:
+    15 cm for 2 cm at std 0.3 m along, 1 cm across): the estimate along the aisle jumped
+    2-4 cm per scan with its velocity right to 2 cm/s
+    (warehouse seed 3 at 346-352 s). With it, 4 whole warehouse explores: slam_ate_rmse_m
+    34.5 / 11.9 / 19.6 / 13.2 cm against 37.4 / 24.2 / 15.7 / 13.6 (docs/ekf.md)."""
+    vals, vecs = np.linalg.eigh(R[:2, :2])
+    weak = vecs[:, vals > consider_std * consider_std]
+    if weak.shape[1] == 0:
+        return K
+    keep = np.eye(2) - weak @ weak.T
+    K = K.copy()
+    K[0:2] = keep @ K[0:2]
+    K[3:5] = keep @ K[3:5]
+    return K
 
 
 class ErrorStateEkf:
@@ -580,6 +613,8 @@ class ErrorStateEkf:
                     c.skip(stamp, usable=False)
                 return False
         S, K, nis = em.innovation(self._P, y, H, R)
+        if sensor == "pose" and cfg.pose_consider_std > 0:
+            K = _consider_gain(K, R, cfg.pose_consider_std)
         threshold = self._thresholds[y.shape[0]]
         # resting on the floor is known, not measured: never gated (after a touchdown the
         # prediction may be far off, and the gate would then refuse the one fix there is)

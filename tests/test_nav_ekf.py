@@ -556,3 +556,27 @@ def test_compass_heading_is_the_readings_own_tilt_compensated_yaw() -> None:
     assert std == pytest.approx(expected, rel=1e-3)
     # no usable horizontal field: no heading
     assert ekf.compass_heading(CompassReading(0.0, np.array([0.0, 0.0, -40.0]))) is None
+
+
+@pytest.mark.parametrize("consider_std", [1.0, 0.0])
+def test_pose_update_leaves_a_degenerate_direction_alone(consider_std: float) -> None:
+    """A scan matched along an aisle: its position std is capped (10 m) along a direction
+    1.1 deg off the filter's uncertain x axis. A 2 cm innovation across the aisle must move
+    y, and with the consider update neither x nor vx (without it x jumps by 15 cm)."""
+    config = replace(EkfConfig(), pose_consider_std=consider_std)
+    ekf = ErrorStateEkf(config)
+    P = np.diag(np.r_[0.3**2, 0.01**2, 0.01**2, [0.1**2] * 3, [0.01**2] * 3, [1e-6] * 6])
+    P[0, 3] = P[3, 0] = 0.5 * 0.3 * 0.1  # position and velocity along x correlated
+    ekf.initialize(0.0, np.zeros(3), np.array([1.0, 0.0, 0.0]), np.array([0, 0, 0, 1.0]), P)
+    tilt = 0.02  # [rad]
+    d = np.array([math.cos(tilt), math.sin(tilt)])
+    cov = np.diag([1e-4, 1e-4, 1e-6])
+    cov[:2, :2] += 10.0**2 * np.outer(d, d)
+    assert ekf.add_pose(PoseMeasurement(0.0, np.array([0.0, 0.02, 0.0]), cov))
+    x = ekf.state
+    assert x[1] > 0.005  # across the aisle: y moves toward the measurement
+    if consider_std > 0:
+        assert abs(float(d @ x[0:2])) < 1e-9 and abs(float(d @ (x[3:5] - [1.0, 0.0]))) < 1e-9
+        assert ekf.covariance[0, 0] == pytest.approx(0.3**2, rel=1e-3)  # not learnt
+    else:
+        assert x[0] < -0.05  # the leak the consider update removes: 15 cm here
