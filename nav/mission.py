@@ -222,7 +222,12 @@ class _PlanningTask:
 
     def plan_home(self, position: np.ndarray, home: np.ndarray) -> np.ndarray:
         """(n, 2) a path from ``position`` back to ``home`` on the last map [m]: planned with
-        the safety margin, else with the thinner check margin. Home is where the vehicle took
+        the safety margin, else with the thinner check margin, else with the margin the
+        explorer's second pass checks its paths with (half ``narrow_margin_m``): a pocket
+        entered along such a path can be left along one. Measured cause: an office explore
+        (seed 0) flew into a pocket of the south-east room on the second pass, and on the
+        map it then had, the way out was blocked at the check margin: the mission landed
+        there, "no path home" (docs/planning.md, "Session 15"). Home is where the vehicle took
         off, so it is free even when the map puts it in the margin of clutter or next to the
         unknown wedge the laser never saw behind the take-off: the plan then ends at the free
         cell nearest to home (within ``HOME_APPROACH_M``) and the last leg flies straight home.
@@ -237,7 +242,7 @@ class _PlanningTask:
             raise MissionError("no map to plan the way home on")
         cfg = self.planning
         reason = "no free space near home"
-        for margin in (cfg.margin_m, cfg.check_margin_m):
+        for margin in dict.fromkeys((cfg.margin_m, cfg.check_margin_m, 0.5 * cfg.narrow_margin_m)):
             planner = self._planner_for(self._grid, margin)
             cs = planner.cspace
             goal = np.array(home[:2], dtype=float)

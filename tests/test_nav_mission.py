@@ -262,6 +262,18 @@ def test_the_way_home_is_planned_around_walls_and_ends_at_home() -> None:
     cs = ConfigurationSpace(grid, task.planning.robot_radius_m, task.planning.check_margin_m)
     assert cs.path_is_free(path[:-1])
     assert np.hypot(*(path[-1] - path[-2])) <= 0.6 + 1e-9
+    # a 0.65 m door, closed at the check margin (0.7 m needed): out at the second pass's
+    # path-check margin, as the explorer may have come in
+    narrow = _walled_room()
+    narrow.prob[73:76, 59:61] = 1.0
+    task3 = GotoTask(np.array([5.0, 1.0, 1.0]))
+    task3._planner_for(narrow)
+    tight = ConfigurationSpace(narrow, task3.planning.robot_radius_m, task3.planning.check_margin_m)
+    assert not tight.path_is_free(path[:-1])
+    out = task3.plan_home(np.array([5.0, 1.0, 1.0]), home)
+    assert out[:, 1].max() > 3.0
+    half = 0.5 * task3.planning.narrow_margin_m
+    assert ConfigurationSpace(narrow, task3.planning.robot_radius_m, half).path_is_free(out[:-1])
     # no way home at all: a mission error (the mission lands where it is), not a straight line
     shut = _walled_room()
     shut.prob[60:76, 59:61] = 1.0
