@@ -204,9 +204,9 @@ def _consider_gain(K: np.ndarray, R: np.ndarray, consider_std: float) -> np.ndar
     the ragged map. The measurement then constrains ``y - 0.02 x``, and with the filter's
     x far less certain than its y, a y innovation moves x by a multiple of itself (the test:
     15 cm for 2 cm at std 0.3 m along, 1 cm across): the estimate along the aisle jumped
-    2-4 cm per scan with its velocity right to 2 cm/s
-    (warehouse seed 3 at 346-352 s). With it, 4 whole warehouse explores: slam_ate_rmse_m
-    34.5 / 11.9 / 19.6 / 13.2 cm against 37.4 / 24.2 / 15.7 / 13.6 (docs/ekf.md)."""
+    2-4 cm per scan with its velocity right to 2 cm/s (warehouse seed 3 at 346-352 s). With
+    it, 4 whole warehouse explores: slam_ate_rmse_m 34.5 / 11.9 / 19.6 / 13.2 cm against
+    37.4 / 24.2 / 15.7 / 13.6 (docs/ekf.md)."""
     vals, vecs = np.linalg.eigh(R[:2, :2])
     weak = vecs[:, vals > consider_std * consider_std]
     if weak.shape[1] == 0:
