@@ -132,6 +132,12 @@ class PlanningConfig:
     # checked with half of it (see FrontierExplorer.narrow_margin_m)
     narrow_margin_m: float = 0.1
 
+    def check_margin_for(self, goal_margin_m: float) -> float:
+        """Margin [m] of the blocked-path check of a path to a goal found reachable with
+        ``goal_margin_m`` [m]: the check margin, or half the goal's margin when that is
+        thinner (a goal of the explorer's second pass, behind a narrow passage)."""
+        return min(self.check_margin_m, 0.5 * goal_margin_m)
+
 
 class _PlanningTask:
     """Shared planning of the goal-directed tasks (OMPL on the current map)."""
@@ -223,8 +229,8 @@ class _PlanningTask:
     def plan_home(self, position: np.ndarray, home: np.ndarray) -> np.ndarray:
         """(n, 2) a path from ``position`` back to ``home`` on the last map [m]: planned with
         the safety margin, else with the thinner check margin, else with the margin the
-        explorer's second pass checks its paths with (half ``narrow_margin_m``): a pocket
-        entered along such a path can be left along one. Measured cause: an office explore
+        explorer's second pass checks its paths with (``check_margin_for(narrow_margin_m)``):
+        a pocket entered along such a path can be left along one. Measured cause: an office explore
         (seed 0) flew into a pocket of the south-east room on the second pass, and on the
         map it then had, the way out was blocked at the check margin: the mission landed
         there, "no path home" (docs/planning.md, "Session 15"). Home is where the vehicle took
@@ -242,7 +248,8 @@ class _PlanningTask:
             raise MissionError("no map to plan the way home on")
         cfg = self.planning
         reason = "no free space near home"
-        for margin in dict.fromkeys((cfg.margin_m, cfg.check_margin_m, 0.5 * cfg.narrow_margin_m)):
+        last = cfg.check_margin_for(cfg.narrow_margin_m)
+        for margin in dict.fromkeys((cfg.margin_m, cfg.check_margin_m, last)):
             planner = self._planner_for(self._grid, margin)
             cs = planner.cspace
             goal = np.array(home[:2], dtype=float)
@@ -349,12 +356,10 @@ class ExploreTask(_PlanningTask):
         return None
 
     def _check_margin(self) -> float:
-        """The check margin, or half the goal's margin when that is thinner (a goal of the
-        explorer's second pass, behind a narrow passage)."""
-        check = self.planning.check_margin_m
+        """The check margin for the current goal's margin (``PlanningConfig.check_margin_for``)."""
         if self.goal is None or math.isnan(self.goal.margin_m):
-            return check
-        return min(check, 0.5 * self.goal.margin_m)
+            return self.planning.check_margin_m
+        return self.planning.check_margin_for(self.goal.margin_m)
 
     def path_blocked(self, path: np.ndarray, grid: OccupancyGrid | None) -> bool:
         """Blocked (see :meth:`_PlanningTask.path_blocked`), or the goal has been seen on the
