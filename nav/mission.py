@@ -123,14 +123,18 @@ class PlanningConfig:
     """How goal-directed tasks plan on the flight software's map."""
 
     robot_radius_m: float = 0.25  # [m] vehicle radius for the configuration space
-    margin_m: float = 0.2  # [m] safety margin added to the radius (SLAM errors ~0.2 m)
+    # the margins were measured on maps whose cells straddled the floorplan's, where the
+    # wall cells reached up to half a cell in front of the surface; on the floorplan's own
+    # cells (SlamConfig.map_lattice_xy) they reach none, so each margin has that half cell
+    # (0.025 m) more (docs/planning.md, "Session 16")
+    margin_m: float = 0.225  # [m] safety margin added to the radius (SLAM errors ~0.2 m)
     plan_effort: int = DEFAULT_EFFORT  # [-] OMPL motion checks per query after a first solution
     goal_tolerance_m: float = 0.2  # [m] a goal this close counts as reached
-    check_margin_m: float = 0.1  # [m] margin of the blocked-path check (< margin_m)
+    check_margin_m: float = 0.125  # [m] margin of the blocked-path check (< margin_m)
     # [m] exploration's second pass: once no frontier is worth a trip with margin_m, the
     # pockets behind narrower passages are explored with this margin, and their paths are
     # checked with half of it (see FrontierExplorer.narrow_margin_m)
-    narrow_margin_m: float = 0.1
+    narrow_margin_m: float = 0.125
 
     def check_margin_for(self, goal_margin_m: float) -> float:
         """Margin [m] of the blocked-path check of a path to a goal found reachable with

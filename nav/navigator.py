@@ -219,7 +219,9 @@ class SlamLocalizer:
     pose, rebuilt from the optimized poses after each pose-graph optimization that moves one
     of its scans by more than ``map_rebuild_tolerance_m`` (half a cell), and exported
     at most every ``map_period_s`` of scan time (planning on a map 1 s old is fine; exporting
-    it every scan would cost more than the matching).
+    it every scan would cost more than the matching). Its cells have their corners on the
+    lattice through ``map_lattice_xy`` (in flight the input floorplan's origin, so that the
+    map and the floorplan share their cells; ignored with ``config``, which carries its own).
     """
 
     def __init__(
@@ -231,6 +233,7 @@ class SlamLocalizer:
         config: SlamConfig | None = None,
         map_error_std: tuple[float, float, float] = (0.03, 0.03, 0.008),  # [m, m, rad]
         scan_rate_hz: float = 10.0,  # [Hz] the laser's scan rate
+        map_lattice_xy: tuple[float, float] = (0.0, 0.0),  # [m] a corner of the map's cells
     ) -> None:
         # a submap's matching target changes little within 0.2 s of scans: rebuild its
         # distance field that often (every 2nd scan at 10 Hz: half the cost, no measurable
@@ -250,7 +253,7 @@ class SlamLocalizer:
                                    refresh_every=max(1, round(0.2 * scan_rate_hz)),
                                    scans_per_submap=max(1, round(6.0 * scan_rate_hz)),
                                    odometry_std_m=0.005, odometry_std_rad=0.0003,
-                                   loop_far_m=0.1)  # fmt: skip
+                                   loop_far_m=0.1, map_lattice_xy=map_lattice_xy)  # fmt: skip
         self.start_pose = np.asarray(start_pose, dtype=float)
         self.slam = SubmapSlam(cfg, self.start_pose)
         x0, y0 = self.start_pose[:2]

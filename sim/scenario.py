@@ -23,7 +23,7 @@ import yaml
 
 from control.flight_controller import FlightController
 from maps.errors import BadInputError
-from maps.grid import FREE
+from maps.grid import FREE, OccupancyGrid
 from maps.io import MapFile
 from nav.ekf import EkfConfig, ErrorStateEkf
 from nav.ekf_models import quat_from_euler
@@ -196,6 +196,13 @@ def ekf_config_for(
     )
 
 
+def map_lattice(grid: OccupancyGrid) -> tuple[float, float]:
+    """(x, y) [m] a cell corner of ``grid`` for the SLAM map to share its cells: its origin,
+    or (0, 0) for a rotated grid (whose cells no yaw-0 map can share)."""
+    x, y, yaw = grid.origin
+    return (x, y) if yaw == 0.0 else (0.0, 0.0)
+
+
 def build_simulation(
     map_file: MapFile,
     start: tuple[float, float, float],
@@ -241,6 +248,7 @@ def build_simulation(
             map_file.grid.resolution,
             lidar_profile.range_max_m,
             scan_rate_hz=lidar_profile.rate_hz,
+            map_lattice_xy=map_lattice(map_file.grid),
         )
     navigator = Navigator(
         ekf,

@@ -288,14 +288,14 @@ def test_the_braking_line_ends_where_the_planned_free_space_does() -> None:
 
     task = GotoTask(np.array([5.0, 1.0, 1.0]))
     task._planner_for(_walled_room())  # the latest map: the wall at x = 2.95-3.05 m
-    clearance = task.planning.robot_radius_m + task.planning.margin_m  # 0.45 m
-    # from x = 1.5 toward the wall: free up to the cell centres 0.45 m from the wall's
+    clearance = task.planning.robot_radius_m + task.planning.margin_m  # 0.475 m
+    # from x = 1.5 toward the wall: free up to the cell centres 0.475 m from the wall's
     free = task.free_distance(np.array([1.5, 1.5]), np.array([4.0, 1.5]))
     assert free == pytest.approx(2.95 - clearance - 1.5, abs=0.06)
     assert task.free_distance(np.array([1.5, 1.5]), np.array([2.0, 1.5])) == 0.5  # all free
     assert task.free_distance(np.array([2.8, 1.5]), np.array([2.0, 1.5])) == 0.0  # too close
-    # 0.40 m from the wall: inside the safety margin (0.45 m), outside the check margin
-    # (0.35 m): along the wall the line is measured in the check margin's free space
+    # 0.40 m from the wall: inside the safety margin (0.475 m), outside the check margin
+    # (0.375 m): along the wall the line is measured in the check margin's free space
     along = task.free_distance(np.array([2.55, 1.5]), np.array([2.55, 2.0]))
     assert along == pytest.approx(0.5)
     assert task.free_distance(np.array([2.55, 1.5]), np.array([3.0, 1.5])) < 0.06  # toward it
@@ -306,5 +306,5 @@ def test_the_braking_line_ends_where_the_planned_free_space_does() -> None:
     assert m._braking_point(est)[0] == pytest.approx(1.9)
     est.position[0] = 2.2  # 0.3 m before the margin
     assert m._braking_point(est)[0] == pytest.approx(2.95 - clearance, abs=0.06)
-    est.position[0] = 2.52  # less than min_braking_line_m (5 cm) before it: no braking line
+    est.position[0] = 2.97 - clearance  # less than min_braking_line_m (5 cm) before it: none
     assert m._braking_point(est) is None

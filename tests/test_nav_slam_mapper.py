@@ -361,3 +361,32 @@ def test_matching_target_treats_never_observed_space_as_no_match(unknown_is_free
     # 0.4 m beyond the seen end of the wall, where no beam went
     expected = pytest.approx(0.4) if unknown_is_free else cfg.distance_max_m
     assert dist(4.45, 5.05) == expected
+
+
+@pytest.mark.parametrize("lattice", [(0.0, 0.0), (0.025, 0.025)])
+def test_the_global_map_shares_its_cells_with_the_lattice_it_is_given(lattice) -> None:
+    from maps.grid import FREE, OCCUPIED
+    from nav.navigator import SlamLocalizer
+
+    # start at a cell centre of the floorplan's lattice (origin (0, 0), 0.05 m cells), as
+    # quadnav's starts are: the map's corner is the start minus 10 m, half a cell off the
+    # lattice, until it is moved onto the lattice given; the room's walls lie on cell edges
+    start = np.array([0.125, 0.075, 0.0])
+    loc = SlamLocalizer(start, max_range_m=5.6, map_lattice_xy=lattice)
+    pts, kinds = _box_scan(0.0)
+    pts = pts - start[:2]  # the scan of the room |x|, |y| <= 2 from the start
+    for k in range(8):  # enough scans to mark free and occupied cells
+        loc.localize(pts, kinds, start, 0.1 * k, None if k == 0 else np.zeros(3))
+    loc.finish()  # the whole map rebuilt from the optimized poses
+    grid = loc.map()
+    corner = (np.array(grid.origin[:2]) - lattice) / 0.05
+    np.testing.assert_allclose(corner, np.round(corner), atol=1e-9)
+    # each wall's own cells and the free cells in front of it, looked up at cell centres of
+    # the lattice: on it, the wall is exactly one cell thick and the cell in front is free
+    inside = np.array([[1.975, 0.525], [-1.975, 0.525], [0.525, 1.975], [0.525, -1.975]])
+    wall = inside * (2.025 / 1.975)
+    if lattice == (0.0, 0.0):
+        assert (grid.state_at(inside) == FREE).all()
+        assert (grid.state_at(wall) == OCCUPIED).all()
+    else:  # half a cell off: the cells straddle each wall surface
+        assert not (grid.state_at(inside) == FREE).all()

@@ -100,6 +100,10 @@ class SlamConfig:
     # 0.949 (0.945 at 0.85) and precision 0.998 (0.995), but one of 20 warehouse explores
     # collided after a SLAM failure (none at 0.85), so the default stays (docs/slam.md)
     map_log_odds_hit: float = 0.85
+    # [m] a corner of the output map's cells: every output map (in flight, rebuilt, written
+    # out) has its cell corners on this lattice. In flight, the input floorplan's origin: the
+    # map then compares with it cell for cell (docs/slam.md, "Session 16")
+    map_lattice_xy: tuple[float, float] = (0.0, 0.0)
     loss: str = "soft_l1"  # robust loss of the pose graph
     loss_scale: float = 3.0  # [-] f_scale in whitened units
     mapper: MapperConfig = field(default_factory=MapperConfig)
@@ -453,15 +457,18 @@ class SubmapSlam:
     def map_mapper(self, origin_xy: tuple[float, float], size_m: tuple[float, float]):
         """An empty LogOddsMapper for the output map: no wall-line moments (it is not matched
         against), and each hit marks the cell half a cell behind its endpoint, so a wall's
-        surface cell, not the free cell in front of it, gets the hits scattered around it."""
+        surface cell, not the free cell in front of it, gets the hits scattered around it.
+        ``origin_xy`` is moved down onto the lattice of ``SlamConfig.map_lattice_xy``."""
         res = self.config.mapper.resolution_m
+        lattice = np.asarray(self.config.map_lattice_xy, dtype=float)
+        corner = lattice + np.floor((np.asarray(origin_xy, dtype=float) - lattice) / res) * res
         cfg = dataclasses.replace(
             self.config.mapper,
             subcell_planes=False,
             hit_depth_m=0.5 * res,
             log_odds_hit=self.config.map_log_odds_hit,
         )
-        return LogOddsMapper(cfg, origin_xy, size_m)
+        return LogOddsMapper(cfg, (float(corner[0]), float(corner[1])), size_m)
 
     def build_map(self, poses: np.ndarray, scans: list[int] | None = None):
         """A LogOddsMapper with the scans inserted at ``poses`` (S, 3): every scan, or those
