@@ -462,6 +462,7 @@ class SubmapSlam:
         res = self.config.mapper.resolution_m
         lattice = np.asarray(self.config.map_lattice_xy, dtype=float)
         corner = lattice + np.floor((np.asarray(origin_xy, dtype=float) - lattice) / res) * res
+        corner = np.round(corner, 9)  # [m] -31.65, not -31.650000000000002, in map.yaml
         cfg = dataclasses.replace(
             self.config.mapper,
             subcell_planes=False,
