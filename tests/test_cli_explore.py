@@ -53,6 +53,13 @@ def test_explore_completes_above_a_coverage_bound_without_collision(runs) -> Non
     # it came home: the last estimated pose is near the start
     last = np.loadtxt(a / "estimate.tum")[-1]
     assert np.hypot(last[1] - 1.5, last[2] - 2.2) < 0.3
+    # the map written out shares the input map's cells (its corner on the input's lattice)
+    from maps.io import read_map
+
+    built, given = read_map(a / "map.yaml").grid, read_map(a.parent / "two_rooms.yaml").grid
+    cells = (np.array(built.origin[:2]) - given.origin[:2]) / given.resolution
+    assert built.resolution == given.resolution
+    np.testing.assert_allclose(cells, np.round(cells), atol=1e-6)
 
 
 def test_explore_is_reproducible(runs) -> None:
