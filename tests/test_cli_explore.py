@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 from floorplan_helpers import write_walled_map
 
+from maps.io import read_map
+
 
 def _two_rooms(path):  # noqa: ANN001, ANN202
     """Two 4 x 4 m rooms side by side at 5 cm/cell, 0.2 m walls, a 1 m door between them,
@@ -54,8 +56,6 @@ def test_explore_completes_above_a_coverage_bound_without_collision(runs) -> Non
     last = np.loadtxt(a / "estimate.tum")[-1]
     assert np.hypot(last[1] - 1.5, last[2] - 2.2) < 0.3
     # the map written out shares the input map's cells (its corner on the input's lattice)
-    from maps.io import read_map
-
     built, given = read_map(a / "map.yaml").grid, read_map(a.parent / "two_rooms.yaml").grid
     cells = (np.array(built.origin[:2]) - given.origin[:2]) / given.resolution
     assert built.resolution == given.resolution
