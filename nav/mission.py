@@ -31,6 +31,7 @@ from maps.errors import MissionError
 from maps.grid import OccupancyGrid
 from nav.angles import wrap_angle, yaw_from_quaternion
 from nav.explore import Frontier, FrontierExplorer
+from nav.guard import GuardConfig, ProximityGuard
 from nav.msgs import Setpoint, StateEstimate
 from nav.planning import DEFAULT_EFFORT, Planner, window_cspace
 from nav.reference import Reference
@@ -393,6 +394,9 @@ class Mission:
         Timing and limits.
     task_factories
         Tasks the ground station can start by name (``"explore"``).
+    guard
+        The proximity guard's geometry (:mod:`nav.guard`): every airborne setpoint is kept
+        clear of the laser returns :meth:`update` is given.
     """
 
     def __init__(
@@ -400,8 +404,10 @@ class Mission:
         task: Task,
         config: MissionConfig | None = None,
         task_factories: dict[str, Callable[[], Task]] | None = None,
+        guard: GuardConfig | None = None,
     ) -> None:
         self.task = task
+        self.guard = ProximityGuard(guard)
         self.task_factories = dict(task_factories or {})  # ground-station tasks by name
         self.hold_when_done = False  # hover (not land) when the task is exhausted
         self._commands: list[tuple[str, tuple | None]] = []
@@ -483,8 +489,10 @@ class Mission:
         estimate: StateEstimate,
         grid: OccupancyGrid | None = None,
         battery_fraction: float = 1.0,
+        obstacles: np.ndarray | None = None,
     ) -> MissionOutput:
-        """Advance the state machine to ``t`` [s] and return the setpoint to fly."""
+        """Advance the state machine to ``t`` [s] and return the setpoint to fly, kept clear
+        of ``obstacles`` ((m, 2) laser returns in W [m], :class:`nav.guard.ScanObstacles`)."""
         self._last_t = t
         cfg = self.config
         if self._commands:
@@ -508,7 +516,12 @@ class Mission:
         elif self.mode == Mode.MANUAL and low_battery:
             self.failure = self.failure or "low battery"
             self._go_home(t, estimate)
-        return MissionOutput(self._step(t, estimate, grid), True, self.mode)
+        sp = self._step(t, estimate, grid)
+        if obstacles is not None and self.mode != Mode.LANDED:
+            sp = self.guard.apply(sp, estimate, obstacles)
+            if self.mode == Mode.MANUAL:
+                self._hold = sp  # the sticks move the guarded hold point, not one in a wall
+        return MissionOutput(sp, True, self.mode)
 
     # ------------------------------------------------------------------ modes
     def _step(self, t: float, est: StateEstimate, grid: OccupancyGrid | None) -> Setpoint:

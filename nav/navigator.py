@@ -32,6 +32,7 @@ from maps.grid import OccupancyGrid
 from nav.angles import wrap_angle, yaw_from_quaternion
 from nav.ekf import ErrorStateEkf
 from nav.ekf_models import euler_from_matrix, quat_to_matrix
+from nav.guard import GuardConfig, ScanObstacles
 from nav.msgs import (
     CompassReading,
     ImuSample,
@@ -409,6 +410,9 @@ class Navigator:
         (3,) known start position of the body origin in W [m] (the anchor of the map frame).
     config
         Timing and geometry.
+    guard
+        How far and how long the wall returns are kept for the proximity guard
+        (:attr:`obstacles`).
     """
 
     def __init__(
@@ -417,6 +421,7 @@ class Navigator:
         localizer: Localizer,
         start_position: np.ndarray,
         config: NavigatorConfig | None = None,
+        guard: GuardConfig | None = None,
     ) -> None:
         self.ekf = ekf
         self.localizer = localizer
@@ -428,6 +433,8 @@ class Navigator:
         # (3,) the filter's planar pose at the last localized scan, moved with the filter by
         # every pose measurement fused since (see ``_fuse_pose``) [m, m, rad]
         self._prev_prior: np.ndarray | None = None
+        # the recent scans' wall returns, at the filter's corrections (nav.guard)
+        self.obstacles = ScanObstacles(guard)
         self._estimate: StateEstimate | None = None
         self.last_match: ScanMatch | None = None
         self._rest_z: float | None = None
@@ -466,12 +473,13 @@ class Navigator:
         prior ``p`` becomes ``after (+) (before (-) p)``, so the next motion is the motion
         from ``p`` to the update in the old estimate, then from the update to the scan in the
         new one. Without this every correction came back in the next prior and was counted
-        twice (docs/slam.md, "Session 9")."""
+        twice (docs/slam.md, "Session 9"). The proximity guard's returns move the same way."""
         before = self._planar_pose()
         self.ekf.add_pose(measurement)
+        after = self._planar_pose()
         if self._prev_prior is not None:
-            after = self._planar_pose()
             self._prev_prior = compose(after, relative_pose(before, self._prev_prior))
+        self.obstacles.move(before, after)
 
     def _planar_pose(self) -> np.ndarray:
         """(3,) the filter's x [m], y [m] and yaw [rad] now."""
@@ -513,12 +521,14 @@ class Navigator:
             scan, roll, pitch, cfg.laser_height_m, cfg.floor_z_m, cfg.ceiling_z_m,
             float(est.position[2]),
         )  # fmt: skip
-        if int(np.count_nonzero(kinds == WALL)) < cfg.min_match_points:
+        prior = np.array([est.position[0], est.position[1], yaw])
+        walls = kinds == WALL
+        self.obstacles.add(scan.stamp, prior, points[walls])
+        if int(np.count_nonzero(walls)) < cfg.min_match_points:
             # nothing within range to match: the laser works, the space is open
             self.scans_unmatched += 1
             self.ekf.skip_pose(scan.stamp)
             return
-        prior = np.array([est.position[0], est.position[1], yaw])
         motion = None if self._prev_prior is None else relative_pose(self._prev_prior, prior)
         self._prev_prior = prior
         match = self.localizer.localize(points, kinds, prior, scan.stamp, motion)

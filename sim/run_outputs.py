@@ -39,6 +39,9 @@ def run_metrics(sim: Simulation, rec: RunRecord) -> dict[str, Any]:
         "hard_touchdowns": int(sim.vehicle.hard_touchdowns),
         "distance_flown_m": round(rec.distance_flown_m, 3),
         "final_mode": str(sim.mission.mode),
+        # [s] flight time with the setpoint moved by the proximity guard (nav.guard)
+        "guard_s": round(sim.mission.guard.engaged_ticks / sim.rates.mission_hz, 2),
+        "guard_events": [[round(v, 3) for v in e] for e in sim.mission.guard.events],
     }
     if airborne.sum() >= 2:
         idx = np.nonzero(airborne)[0]

@@ -276,7 +276,9 @@ class Simulation:
         if k % d["mission"] == 0:
             for hook in self.hooks:
                 hook(self, t)
-            out = self.mission.update(t, nav.estimate(), nav.map(), veh.battery.soc)
+            out = self.mission.update(
+                t, nav.estimate(), nav.map(), veh.battery.soc, nav.obstacles.world()
+            )
             self._setpoint = out.setpoint
             if out.armed and not self._armed:
                 self.controller.reset()

@@ -27,6 +27,7 @@ from maps.grid import FREE, OccupancyGrid
 from maps.io import MapFile
 from nav.ekf import EkfConfig, ErrorStateEkf
 from nav.ekf_models import quat_from_euler
+from nav.guard import GuardConfig
 from nav.mission import Mission, MissionConfig, Task
 from nav.navigator import MapLocalizer, Navigator, NavigatorConfig, SlamLocalizer
 from sim.profiles import VehicleProfile, load_profile
@@ -50,6 +51,7 @@ class ScenarioConfig:
     max_time_s: float = 600.0  # [s] simulated time limit
     match_latency_s: float = 0.05  # [s] scan stamp -> pose measurement available
     mission: MissionConfig = field(default_factory=MissionConfig)
+    guard: GuardConfig = field(default_factory=GuardConfig)  # the proximity guard (nav.guard)
     imu: ImuConfig = field(default_factory=ImuConfig)
     compass: CompassConfig = field(default_factory=CompassConfig)
     altimeter: AltimeterConfig = field(default_factory=AltimeterConfig)
@@ -66,6 +68,7 @@ class ScenarioConfig:
 
 _NESTED = {
     "mission": MissionConfig,
+    "guard": GuardConfig,
     "imu": ImuConfig,
     "compass": CompassConfig,
     "altimeter": AltimeterConfig,
@@ -261,8 +264,9 @@ def build_simulation(
             floor_z_m=env.floor_z_m,
             ceiling_z_m=env.ceiling_z_m,
         ),
+        cfg.guard,
     )
-    mission = Mission(task, cfg.mission, task_factories)
+    mission = Mission(task, cfg.mission, task_factories, cfg.guard)
     controller = FlightController(
         truth.nominal(),
         physics_rate_hz=rates.physics_hz,

@@ -1,0 +1,138 @@
+"""The proximity guard: setpoints kept clear of the laser's returns, whatever the map says."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from maps.grid import OccupancyGrid
+from maps.io import read_map, write_map
+from nav.guard import GuardConfig, ProximityGuard, ScanObstacles
+from nav.mission import WaypointTask
+from nav.msgs import Setpoint, StateEstimate
+from sim.scenario import build_simulation, load_config
+
+
+def _wall(x: float, y0: float = -2.0, y1: float = 2.0, step: float = 0.02) -> np.ndarray:
+    """(n, 2) returns along the vertical wall x = ``x`` [m]."""
+    y = np.arange(y0, y1 + step / 2, step)
+    return np.column_stack([np.full_like(y, x), y])
+
+
+def _estimate(p=(0.0, 0.0), v=(0.0, 0.0)) -> StateEstimate:
+    return StateEstimate(0.0, np.array([*p, 1.0]), np.array([*v, 0.0]),
+                         np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3))  # fmt: skip
+
+
+def _setpoint(p, v=(0.0, 0.0), a=(0.0, 0.0)) -> Setpoint:
+    return Setpoint(0.0, np.array([*p, 1.0]), np.array([*v, 0.0]), np.array([*a, 0.0]), 0.3)
+
+
+def test_a_setpoint_clear_of_every_disc_passes_as_the_same_object() -> None:
+    guard = ProximityGuard(GuardConfig(radius_m=0.3, brake_mps2=1.5))
+    sp = _setpoint((0.5, 0.0), v=(1.0, 0.0))
+    assert guard.apply(sp, _estimate(), _wall(0.81)) is sp  # 0.31 m from the wall
+    assert guard.engaged_ticks == 0
+
+
+def test_a_setpoint_near_a_wall_is_pushed_to_the_radius_without_feed_forward_into_it() -> None:
+    guard = ProximityGuard(GuardConfig(radius_m=0.3, brake_mps2=1.5))
+    sp = _setpoint((0.5, 0.2), v=(0.4, 0.3), a=(0.5, -0.2))
+    out = guard.apply(sp, _estimate((0.5, 0.2)), _wall(0.6))  # 0.1 m from the wall
+    assert out.position[0] == pytest.approx(0.3, abs=1e-9)  # 0.3 m short of x = 0.6
+    assert out.position[1] == pytest.approx(0.2) and out.position[2] == sp.position[2]
+    np.testing.assert_allclose(out.velocity, [0.0, 0.3, 0.0], atol=1e-12)  # along the wall kept
+    np.testing.assert_allclose(out.acceleration, [0.0, -0.2, 0.0], atol=1e-12)
+    assert out.yaw == sp.yaw and guard.engaged_ticks == 1
+
+
+def test_a_vehicle_that_cannot_stop_before_the_first_return_ahead_is_braked() -> None:
+    cfg = GuardConfig(radius_m=0.3, brake_mps2=1.5)
+    guard = ProximityGuard(cfg)
+    wall = _wall(1.0)  # 1.0 m ahead: the disc's free run is 0.7 m
+    sp = _setpoint((0.5, 0.0), v=(1.0, 0.2), a=(0.5, 0.0))
+    # at 1.2 m/s the stop takes 0.48 m at 1.5 m/s^2: it fits, nothing changes
+    assert guard.apply(sp, _estimate(v=(1.2, 0.0)), wall) is sp
+    # at 1.5 m/s it takes 0.75 m: the setpoint is drawn back to the free run, 0.7 m ahead
+    # of the vehicle at most (it is 0.5 m ahead: it stays), without feed-forward along it
+    out = guard.apply(sp, _estimate(v=(1.5, 0.0)), wall)
+    np.testing.assert_allclose(out.position, sp.position)
+    np.testing.assert_allclose(out.velocity, [0.0, 0.2, 0.0], atol=1e-12)
+    np.testing.assert_allclose(out.acceleration, [0.0, 0.0, 0.0], atol=1e-12)
+    # a post 1.0 m ahead, the setpoint 0.8 m ahead and 0.4 m aside (clear of the post's
+    # disc): drawn back along the motion to the 0.7 m of free run
+    post = np.array([[1.0, 0.0]])
+    out = guard.apply(_setpoint((0.8, 0.4)), _estimate(v=(1.5, 0.0)), post)
+    np.testing.assert_allclose(out.position[:2], [0.7, 0.4], atol=1e-12)
+    # a wall beside the motion (0.35 m across) is not ahead: passing it at speed is fine
+    beside = np.column_stack([np.linspace(0.0, 3.0, 151), np.full(151, 0.35)])
+    assert guard.apply(sp, _estimate(v=(1.5, 0.0)), beside) is sp
+
+
+def test_a_setpoint_in_a_corner_leaves_both_walls_discs() -> None:
+    corner = np.vstack([_wall(1.0, -2.0, 1.0), np.column_stack([np.linspace(-2, 1, 151),
+                                                                 np.full(151, 1.0)])])  # fmt: skip
+    guard = ProximityGuard(GuardConfig(radius_m=0.3))
+    out = guard.apply(_setpoint((0.9, 0.85)), _estimate((0.5, 0.5)), corner)
+    d = np.hypot(*(corner - out.position[:2]).T).min()
+    assert d >= 0.3 - 1e-6
+    assert out.position[0] <= 0.7 + 1e-6 and out.position[1] <= 0.7 + 1e-6
+
+
+def test_the_guard_is_off_at_radius_zero_and_with_no_returns() -> None:
+    sp = _setpoint((0.5, 0.0))
+    assert ProximityGuard(GuardConfig(radius_m=0.0)).apply(sp, _estimate(), _wall(0.55)) is sp
+    assert ProximityGuard().apply(sp, _estimate(), np.zeros((0, 2))) is sp
+
+
+def test_returns_move_with_the_filters_corrections_and_expire() -> None:
+    obs = ScanObstacles(GuardConfig(reach_m=2.5, memory_s=1.0))
+    body = np.array([[1.0, 0.0], [0.0, 2.0], [3.0, 0.0]])  # the last is beyond reach
+    obs.add(10.0, np.array([1.0, 1.0, math.pi / 2]), body)
+    np.testing.assert_allclose(obs.world(), [[1.0, 2.0], [-1.0, 1.0]], atol=1e-12)
+    # the filter's pose jumps by +0.5 m in x and turns by 90 deg about its own position
+    obs.move(np.array([1.0, 1.0, math.pi / 2]), np.array([1.5, 1.0, math.pi]))
+    np.testing.assert_allclose(obs.world(), [[0.5, 1.0], [1.5, -1.0]], atol=1e-12)
+    obs.add(10.5, np.array([0.0, 0.0, 0.0]), np.array([[0.5, 0.0]]))
+    assert len(obs.world()) == 3  # the first scan is still within memory
+    obs.add(11.2, np.array([0.0, 0.0, 0.0]), np.array([[0.7, 0.0]]))
+    np.testing.assert_allclose(obs.world(), [[0.5, 0.0], [0.7, 0.0]], atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [{"radius_m": -0.1}, {"brake_mps2": 0.0}, {"iterations": 0}])
+def test_a_bad_guard_config_is_refused(bad) -> None:
+    with pytest.raises(ValueError):
+        GuardConfig(**bad)
+
+
+def _room(path: Path) -> Path:
+    """A 6 m x 3 m room at 5 cm per cell, 0.2 m walls, on the known map."""
+    res, wall = 0.05, 4
+    states = np.zeros((int(3.0 / res) + 2 * wall, int(6.0 / res) + 2 * wall), dtype=np.int8)
+    states[:wall, :] = states[-wall:, :] = states[:, :wall] = states[:, -wall:] = 100
+    write_map(path, OccupancyGrid.from_states(states, res, (-wall * res, -wall * res, 0.0)))
+    return path
+
+
+@pytest.mark.parametrize("radius", [0.30, 0.0])
+def test_a_waypoint_into_a_wall_is_stopped_short_of_it(tmp_path: Path, radius: float) -> None:
+    """Waypoints are flown straight, unplanned: the last lies 0.1 m from the east wall
+    (x = 6 m), inside the body's 0.225 m. With the guard the vehicle stops clear of the wall;
+    without it (radius 0) it touches the wall, so the test can fail."""
+    map_file = read_map(_room(tmp_path / "room.yaml"))
+    cfg = load_config(None, {"localization": "map", "seed": 2})
+    cfg.guard = dataclasses.replace(cfg.guard, radius_m=radius)
+    task = WaypointTask(np.array([[5.9, 1.5, 1.0]]))
+    sim = build_simulation(map_file, (1.0, 1.5, 0.0), task, cfg)
+    record = sim.run(25.0)
+    truth_x = np.asarray(record.truth)[:, 0]
+    if radius > 0.0:
+        assert record.collisions == 0 and record.completed, record.failure
+        assert truth_x.max() < 6.0 - 0.225 and truth_x.max() > 6.0 - 0.36
+        assert sim.mission.guard.engaged_ticks > 0 and len(sim.mission.guard.events) >= 1
+    else:
+        assert record.collisions > 0
