@@ -55,12 +55,13 @@ class GuardConfig:
     # 2); the reference itself brakes at 1 m/s^2 before its goals, 0.35 m or more from walls
     brake_mps2: float = 1.5
     reach_m: float = 2.5  # [m] returns farther than this from the scanner are not kept
-    memory_s: float = 1.0  # [s] returns of earlier scans kept (the scanner's blind sector)
+    memory_s: float = 0.5  # [s] returns of earlier scans kept (the scanner's blind sector)
+    spacing_m: float = 0.04  # [m] returns closer than this along a scan are one (speed)
     iterations: int = 4  # projections per setpoint (a corner needs two)
 
     def __post_init__(self) -> None:
-        if self.radius_m < 0.0 or self.reach_m < 0.0 or self.memory_s < 0.0:
-            raise ValueError("radius_m, reach_m and memory_s must not be negative")
+        if min(self.radius_m, self.reach_m, self.memory_s, self.spacing_m) < 0.0:
+            raise ValueError("radius_m, reach_m, memory_s and spacing_m must not be negative")
         if self.brake_mps2 <= 0.0 or self.iterations < 1:
             raise ValueError("brake_mps2 must be positive and iterations at least 1")
 
@@ -70,52 +71,86 @@ class ScanObstacles:
     stamp and moved with every correction of the filter since, so the returns stay where they
     are relative to the current estimate.
 
+    The returns are kept in a frame of their own, and one planar transform ``C`` (that frame
+    to W, ``(x, y, yaw)``) takes every correction: a jump ``J`` of the filter's pose makes it
+    ``J C``. Along each scan a return closer than ``spacing_m`` (of the scan's own polyline)
+    to the last one kept is dropped: a disc of 0.3 m then meets the wall it would have met.
+
     Parameters
     ----------
     config
-        ``reach_m`` and ``memory_s`` are used.
+        ``reach_m``, ``memory_s`` and ``spacing_m`` are used.
     """
 
     def __init__(self, config: GuardConfig | None = None) -> None:
         self.config = config or GuardConfig()
-        # (stamp [s], returns (n, 2) [m] in the frame the corrections since are applied to)
-        self._scans: deque[tuple[float, np.ndarray]] = deque()
-        self._correction = np.eye(3)  # W at the first scan -> W now (homogeneous, planar)
+        self._scans: deque[tuple[float, np.ndarray]] = deque()  # (stamp [s], (n, 2) [m])
+        self._frame = np.zeros((0, 2))  # every kept return, in the frame of ``C``
+        self._c = (0.0, 0.0, 0.0)  # C: x [m], y [m], yaw [rad]
         self._world: np.ndarray | None = None
 
     def add(self, stamp: float, pose: np.ndarray, points_xy: np.ndarray) -> None:
-        """One scan's wall returns ``points_xy`` (n, 2) in the level frame of the body at
-        ``pose`` (3,) (x, y [m], yaw [rad] in W, the filter's at ``stamp`` [s])."""
-        near = points_xy[np.einsum("ij,ij->i", points_xy, points_xy) <= self.config.reach_m**2]
+        """One scan's wall returns ``points_xy`` (n, 2) in beam order, in the level frame of
+        the body at ``pose`` (3,) (x, y [m], yaw [rad] in W, the filter's at ``stamp`` [s])."""
+        cfg = self.config
         if not self._scans:
-            self._correction = np.eye(3)  # nothing kept: start the frame afresh
-        to_frame = np.linalg.solve(self._correction, _homogeneous(pose))
-        self._scans.append((stamp, near @ to_frame[:2, :2].T + to_frame[:2, 2]))
-        while self._scans and self._scans[0][0] < stamp - self.config.memory_s:
+            self._c = (0.0, 0.0, 0.0)  # nothing kept: start the frame afresh
+        cx, cy, ca = self._c
+        # the body's frame -> C's frame: C^-1 pose
+        c, s = math.cos(ca), math.sin(ca)
+        dx, dy = float(pose[0]) - cx, float(pose[1]) - cy
+        kept = _thin_and_place(
+            np.ascontiguousarray(points_xy, dtype=float), cfg.reach_m, cfg.spacing_m,
+            c * dx + s * dy, -s * dx + c * dy, float(pose[2]) - ca,
+        )  # fmt: skip
+        self._scans.append((stamp, kept))
+        while self._scans[0][0] < stamp - cfg.memory_s:
             self._scans.popleft()
+        self._frame = np.vstack([p for _, p in self._scans])
         self._world = None
 
     def move(self, before: np.ndarray, after: np.ndarray) -> None:
         """The filter's planar pose jumped from ``before`` to ``after`` (3,) (a fused pose
         measurement): every kept return ``o`` becomes ``after (+) (before (-) o)``."""
-        jump = _homogeneous(after) @ np.linalg.inv(_homogeneous(before))
-        self._correction = jump @ self._correction
+        turn = float(after[2]) - float(before[2])
+        c, s = math.cos(turn), math.sin(turn)
+        cx, cy, ca = self._c
+        dx, dy = cx - float(before[0]), cy - float(before[1])
+        self._c = (c * dx - s * dy + float(after[0]), s * dx + c * dy + float(after[1]), ca + turn)
         self._world = None
 
     def world(self) -> np.ndarray:
         """(m, 2) the kept returns in W [m], at the current estimate's corrections."""
         if self._world is None:
-            c = self._correction
-            pts = [p for _, p in self._scans]
-            stacked = np.vstack(pts) if pts else np.zeros((0, 2))
-            self._world = np.ascontiguousarray(stacked @ c[:2, :2].T + c[:2, 2])
+            cx, cy, ca = self._c
+            c, s = math.cos(ca), math.sin(ca)
+            self._world = np.ascontiguousarray(self._frame @ np.array([[c, s], [-s, c]]) + (cx, cy))
         return self._world
 
 
-def _homogeneous(pose: np.ndarray) -> np.ndarray:
-    """(3, 3) the planar transform of ``pose`` (x [m], y [m], yaw [rad])."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.array([[c, -s, pose[0]], [s, c, pose[1]], [0.0, 0.0, 1.0]])
+@kernel
+def _thin_and_place(pts, reach, spacing, tx, ty, yaw):  # noqa: ANN001, ANN202 (numba kernel)
+    """(k, 2) the returns ``pts`` (n, 2) within ``reach`` of the scanner, thinned along the
+    scan to one per ``spacing`` of polyline, moved by the planar transform (tx, ty, yaw)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    out = np.empty((pts.shape[0], 2))
+    k = 0
+    arc = 0.0
+    last_bucket = -1.0
+    for i in range(pts.shape[0]):
+        x, y = pts[i, 0], pts[i, 1]
+        if i > 0:
+            arc += math.hypot(x - pts[i - 1, 0], y - pts[i - 1, 1])
+        if x * x + y * y > reach * reach:
+            continue
+        bucket = math.floor(arc / spacing) if spacing > 0.0 else float(i)
+        if bucket == last_bucket:
+            continue
+        last_bucket = bucket
+        out[k, 0] = c * x - s * y + tx
+        out[k, 1] = s * x + c * y + ty
+        k += 1
+    return out[:k].copy()
 
 
 @kernel

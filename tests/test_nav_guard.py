@@ -12,7 +12,7 @@ import pytest
 from maps.grid import OccupancyGrid
 from maps.io import read_map, write_map
 from nav.guard import GuardConfig, ProximityGuard, ScanObstacles
-from nav.mission import WaypointTask
+from nav.mission import Mission, MissionConfig, Mode, WaypointTask
 from nav.msgs import Setpoint, StateEstimate
 from sim.scenario import build_simulation, load_config
 
@@ -136,3 +136,42 @@ def test_a_waypoint_into_a_wall_is_stopped_short_of_it(tmp_path: Path, radius: f
         assert sim.mission.guard.engaged_ticks > 0 and len(sim.mission.guard.events) >= 1
     else:
         assert record.collisions > 0
+
+
+def test_manual_sticks_into_a_wall_stop_the_hold_point_at_the_radius() -> None:
+    """Remote control flight: full forward stick toward a wall 1 m ahead moves the hold
+    point to the guard's radius and no further, and pulling back moves it at once."""
+    home = np.array([1.0, 2.0, 0.1])
+    m = Mission(WaypointTask(np.array([[1.0, 2.0, 1.0]])), MissionConfig(hover_s=100.0))
+    wall = _wall(2.0, 0.0, 4.0)
+    pos, t = home.copy(), 0.0
+
+    def step(pos: np.ndarray) -> np.ndarray:
+        est = StateEstimate(t, pos, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3))
+        return m.update(t, est, obstacles=wall).setpoint.position.copy()
+
+    while m.mode != Mode.HOVER:
+        pos = step(pos)
+        t += 0.01
+    for _ in range(300):  # 3 s of full forward stick at 0.8 m/s, facing +x
+        m.command("manual", sticks=(0.0, 1.0, 0.0, 0.0))
+        pos = step(pos)
+        t += 0.01
+    assert m.mode == Mode.MANUAL
+    assert pos[0] == pytest.approx(2.0 - GuardConfig().radius_m, abs=1e-6)
+    for _ in range(50):  # 0.5 s back
+        m.command("manual", sticks=(0.0, -1.0, 0.0, 0.0))
+        pos = step(pos)
+        t += 0.01
+    assert pos[0] == pytest.approx(2.0 - GuardConfig().radius_m - 0.4, abs=0.02)
+
+
+def test_a_dense_scan_is_thinned_to_the_spacing_and_cut_at_the_reach() -> None:
+    obs = ScanObstacles(GuardConfig(reach_m=2.0, spacing_m=0.04))
+    y = np.arange(-1.0, 1.0001, 0.01)  # a wall 1 m ahead, one return per centimetre
+    obs.add(0.0, np.zeros(3), np.vstack([np.column_stack([np.full_like(y, 1.0), y]),
+                                         [[2.5, 0.0]]]))  # fmt: skip
+    kept = obs.world()
+    assert kept[0] == pytest.approx([1.0, -1.0]) and np.all(kept[:, 0] == 1.0)
+    gaps = np.diff(kept[:, 1])
+    assert gaps.min() >= 0.04 - 1e-9 and gaps.max() <= 0.05 + 1e-9  # 2.5 m away: cut
