@@ -85,47 +85,57 @@ class ScanObstacles:
     def __init__(self, config: GuardConfig | None = None) -> None:
         self.config = config or GuardConfig()
         self._scans: deque[tuple[float, np.ndarray]] = deque()  # (stamp [s], (n, 2) [m])
-        self._frame = np.zeros((0, 2))  # every kept return, in the frame of ``C``
-        self._c = (0.0, 0.0, 0.0)  # C: x [m], y [m], yaw [rad]
-        self._world: np.ndarray | None = None
+        self.frame = np.zeros((0, 2))  # (m, 2) every kept return, in the frame of ``C`` [m]
+        self._yaw = 0.0  # [rad] C's turn
+        self.transform = (0.0, 0.0, 1.0, 0.0)  # C: x [m], y [m], cos and sin of its turn
+        self._anchor = (0.0, 0.0)  # the latest scan's position, in the frame of ``C`` [m]
+        self._nearest = math.inf  # [m] from the anchor to the nearest kept return
 
     def add(self, stamp: float, pose: np.ndarray, points_xy: np.ndarray) -> None:
         """One scan's wall returns ``points_xy`` (n, 2) in beam order, in the level frame of
         the body at ``pose`` (3,) (x, y [m], yaw [rad] in W, the filter's at ``stamp`` [s])."""
         cfg = self.config
-        if not self._scans:
-            self._c = (0.0, 0.0, 0.0)  # nothing kept: start the frame afresh
-        cx, cy, ca = self._c
-        # the body's frame -> C's frame: C^-1 pose
-        c, s = math.cos(ca), math.sin(ca)
-        dx, dy = float(pose[0]) - cx, float(pose[1]) - cy
+        if not self._scans:  # nothing kept: start the frame afresh
+            self._yaw, self.transform = 0.0, (0.0, 0.0, 1.0, 0.0)
+        fx, fy = self.to_frame(float(pose[0]), float(pose[1]))
         kept = _thin_and_place(
             np.ascontiguousarray(points_xy, dtype=float), cfg.reach_m, cfg.spacing_m,
-            c * dx + s * dy, -s * dx + c * dy, float(pose[2]) - ca,
+            fx, fy, float(pose[2]) - self._yaw,
         )  # fmt: skip
         self._scans.append((stamp, kept))
         while self._scans[0][0] < stamp - cfg.memory_s:
             self._scans.popleft()
-        self._frame = np.vstack([p for _, p in self._scans])
-        self._world = None
+        self.frame = np.vstack([p for _, p in self._scans])
+        self._anchor = (fx, fy)
+        self._nearest = _nearest(self.frame, fx, fy)  # a rigid correction keeps it
 
     def move(self, before: np.ndarray, after: np.ndarray) -> None:
         """The filter's planar pose jumped from ``before`` to ``after`` (3,) (a fused pose
         measurement): every kept return ``o`` becomes ``after (+) (before (-) o)``."""
         turn = float(after[2]) - float(before[2])
         c, s = math.cos(turn), math.sin(turn)
-        cx, cy, ca = self._c
+        cx, cy, _, _ = self.transform
         dx, dy = cx - float(before[0]), cy - float(before[1])
-        self._c = (c * dx - s * dy + float(after[0]), s * dx + c * dy + float(after[1]), ca + turn)
-        self._world = None
+        self._yaw += turn
+        self.transform = (c * dx - s * dy + float(after[0]), s * dx + c * dy + float(after[1]),
+                          math.cos(self._yaw), math.sin(self._yaw))  # fmt: skip
+
+    def to_frame(self, x: float, y: float) -> tuple[float, float]:
+        """The point (x, y) of W [m] in the returns' frame (``C^-1``)."""
+        cx, cy, c, s = self.transform
+        return c * (x - cx) + s * (y - cy), -s * (x - cx) + c * (y - cy)
 
     def world(self) -> np.ndarray:
         """(m, 2) the kept returns in W [m], at the current estimate's corrections."""
-        if self._world is None:
-            cx, cy, ca = self._c
-            c, s = math.cos(ca), math.sin(ca)
-            self._world = np.ascontiguousarray(self._frame @ np.array([[c, s], [-s, c]]) + (cx, cy))
-        return self._world
+        cx, cy, c, s = self.transform
+        return self.frame @ np.array([[c, s], [-s, c]]) + (cx, cy)
+
+    def near(self) -> tuple[float, float, float]:
+        """(x [m], y [m], d [m]): the latest scan's position in W and the distance from it to
+        the nearest kept return (inf with none): no return lies within d of that point."""
+        cx, cy, c, s = self.transform
+        ax, ay = self._anchor
+        return c * ax - s * ay + cx, s * ax + c * ay + cy, self._nearest
 
 
 @kernel
@@ -154,12 +164,28 @@ def _thin_and_place(pts, reach, spacing, tx, ty, yaw):  # noqa: ANN001, ANN202 (
 
 
 @kernel
-def _push_out(obs, rx, ry, radius, iterations):  # noqa: ANN001, ANN202 (numba kernel)
-    """The point ``(rx, ry)`` moved out of every return's disc of ``radius`` (rule 1), the
-    deepest penetration first, ``iterations`` times. Returns (x, y, nx, ny): the moved point
-    and the unit direction it was last pushed along ((0, 0) when it was clear)."""
-    nx = ny = 0.0
+def _nearest(obs, qx, qy):  # noqa: ANN001, ANN202 (numba kernel)
+    """[m] the distance from ``(qx, qy)`` to the nearest of ``obs`` (m, 2) (inf for none)."""
+    best = math.inf
+    for i in range(obs.shape[0]):
+        d2 = (obs[i, 0] - qx) ** 2 + (obs[i, 1] - qy) ** 2
+        if d2 < best:
+            best = d2
+    return math.sqrt(best)
+
+
+@kernel
+def _guard(obs, rx, ry, px, py, ux, uy, radius, iterations):  # noqa: ANN001, ANN202 (numba)
+    """Both rules' geometry (module docstring) against the returns ``obs`` (m, 2).
+
+    Rule 1: the point ``(rx, ry)`` moved out of every return's disc of ``radius``, the
+    deepest penetration first, ``iterations`` times. Rule 2: how far the disc of ``radius``
+    at ``(px, py)`` moves along the unit ``(ux, uy)`` ((0, 0): not moving) before it touches a
+    return. Returns (x, y, nx, ny, run): the moved point, the unit direction it was last
+    pushed along ((0, 0) when it was clear) and the free run [m] (inf when nothing is ahead).
+    """
     r2 = radius * radius
+    nx = ny = 0.0
     for _ in range(iterations):
         worst, wx, wy = 0.0, 0.0, 0.0
         for i in range(obs.shape[0]):
@@ -174,26 +200,18 @@ def _push_out(obs, rx, ry, radius, iterations):  # noqa: ANN001, ANN202 (numba k
             break
         rx, ry = rx + worst * wx, ry + worst * wy
         nx, ny = wx, wy
-    return rx, ry, nx, ny
-
-
-@kernel
-def _free_run(obs, px, py, ux, uy, radius):  # noqa: ANN001, ANN202 (numba kernel)
-    """How far [m] the disc of ``radius`` at ``(px, py)`` moves along the unit ``(ux, uy)``
-    before it touches a return (rule 2); inf when nothing lies ahead."""
-    best = math.inf
-    for i in range(obs.shape[0]):
-        dx, dy = obs[i, 0] - px, obs[i, 1] - py
-        along = dx * ux + dy * uy
-        if along <= 0.0:
-            continue
-        across = dx * uy - dy * ux
-        if across * across >= radius * radius:
-            continue
-        run = along - math.sqrt(radius * radius - across * across)
-        if run < best:
-            best = run
-    return best
+    run = math.inf
+    if ux != 0.0 or uy != 0.0:
+        for i in range(obs.shape[0]):
+            dx, dy = obs[i, 0] - px, obs[i, 1] - py
+            along = dx * ux + dy * uy
+            if along <= 0.0:
+                continue
+            across = dx * uy - dy * ux
+            if across * across >= r2:
+                continue
+            run = min(run, along - math.sqrt(r2 - across * across))
+    return rx, ry, nx, ny, run
 
 
 class ProximityGuard:
@@ -213,7 +231,7 @@ class ProximityGuard:
         self.events: list[tuple[float, float, float]] = []
         self._last_engaged = -math.inf
 
-    def apply(self, sp: Setpoint, est: StateEstimate, obstacles: np.ndarray) -> Setpoint:
+    def apply(self, sp: Setpoint, est: StateEstimate, obstacles: ScanObstacles) -> Setpoint:
         """``sp`` kept clear of the returns and stoppable before them (module docstring);
         ``sp`` itself when both rules hold.
 
@@ -224,30 +242,41 @@ class ProximityGuard:
         est
             The state estimate the position loop flies on.
         obstacles
-            (m, 2) laser returns in W [m] (:meth:`ScanObstacles.world`).
+            The recent laser returns (the navigator's).
         """
         cfg = self.config
-        if cfg.radius_m <= 0.0 or len(obstacles) == 0:
+        if cfg.radius_m <= 0.0:
             return sp
         pos, vel, acc = sp.position, sp.velocity, sp.acceleration
-        rx, ry, nx, ny = _push_out(obstacles, float(pos[0]), float(pos[1]), cfg.radius_m,
-                                   cfg.iterations)  # fmt: skip
+        p, v = est.position, est.velocity
+        speed = math.hypot(v[0], v[1])
+        stop = speed * speed / (2.0 * cfg.brake_mps2)  # [m] the stop at brake_mps2
+        qx, qy, nearest = obstacles.near()
+        if (
+            nearest - math.hypot(pos[0] - qx, pos[1] - qy) >= cfg.radius_m
+            and nearest - math.hypot(p[0] - qx, p[1] - qy) - cfg.radius_m >= stop
+        ):
+            return sp  # no return near enough for either rule  # fmt: skip
+        ux, uy = (float(v[0]) / speed, float(v[1]) / speed) if speed > 1e-3 else (0.0, 0.0)
+        cx, cy, c, s = obstacles.transform  # the kernel works in the returns' own frame
+        frx, fry = obstacles.to_frame(float(pos[0]), float(pos[1]))
+        fpx, fpy = obstacles.to_frame(float(p[0]), float(p[1]))
+        frx, fry, fnx, fny, run = _guard(
+            obstacles.frame, frx, fry, fpx, fpy, c * ux + s * uy, -s * ux + c * uy,
+            cfg.radius_m, cfg.iterations,
+        )  # fmt: skip
+        rx, ry = c * frx - s * fry + cx, s * frx + c * fry + cy
+        nx, ny = c * fnx - s * fny, s * fnx + c * fny
         moved = nx != 0.0 or ny != 0.0
         if moved:
             pos = np.array([rx, ry, pos[2]])
             vel, acc = _without_toward(vel, -nx, -ny), _without_toward(acc, -nx, -ny)
-        p, v = est.position, est.velocity
-        speed = math.hypot(v[0], v[1])
-        if speed > 1e-3:
-            ux, uy = float(v[0]) / speed, float(v[1]) / speed
-            run = _free_run(obstacles, float(p[0]), float(p[1]), ux, uy, cfg.radius_m)
-            if speed * speed / (2.0 * cfg.brake_mps2) > run:
-                ahead = float((pos[0] - p[0]) * ux + (pos[1] - p[1]) * uy)
-                back = ahead - max(run, 0.0)
-                if back > 0.0:
-                    pos = np.array([pos[0] - back * ux, pos[1] - back * uy, pos[2]])
-                vel, acc = _without_toward(vel, ux, uy), _without_toward(acc, ux, uy)
-                moved = True
+        if stop > run:
+            back = float((pos[0] - p[0]) * ux + (pos[1] - p[1]) * uy) - max(run, 0.0)
+            if back > 0.0:
+                pos = np.array([pos[0] - back * ux, pos[1] - back * uy, pos[2]])
+            vel, acc = _without_toward(vel, ux, uy), _without_toward(acc, ux, uy)
+            moved = True
         if not moved:
             return sp
         self.engaged_ticks += 1

@@ -31,7 +31,7 @@ from maps.errors import MissionError
 from maps.grid import OccupancyGrid
 from nav.angles import wrap_angle, yaw_from_quaternion
 from nav.explore import Frontier, FrontierExplorer
-from nav.guard import GuardConfig, ProximityGuard
+from nav.guard import GuardConfig, ProximityGuard, ScanObstacles
 from nav.msgs import Setpoint, StateEstimate
 from nav.planning import DEFAULT_EFFORT, Planner, window_cspace
 from nav.reference import Reference
@@ -489,10 +489,10 @@ class Mission:
         estimate: StateEstimate,
         grid: OccupancyGrid | None = None,
         battery_fraction: float = 1.0,
-        obstacles: np.ndarray | None = None,
+        obstacles: ScanObstacles | None = None,
     ) -> MissionOutput:
         """Advance the state machine to ``t`` [s] and return the setpoint to fly, kept clear
-        of ``obstacles`` ((m, 2) laser returns in W [m], :class:`nav.guard.ScanObstacles`)."""
+        of ``obstacles`` (the recent laser returns, :class:`nav.guard.ScanObstacles`)."""
         self._last_t = t
         cfg = self.config
         if self._commands:

@@ -276,9 +276,7 @@ class Simulation:
         if k % d["mission"] == 0:
             for hook in self.hooks:
                 hook(self, t)
-            out = self.mission.update(
-                t, nav.estimate(), nav.map(), veh.battery.soc, nav.obstacles.world()
-            )
+            out = self.mission.update(t, nav.estimate(), nav.map(), veh.battery.soc, nav.obstacles)
             self._setpoint = out.setpoint
             if out.armed and not self._armed:
                 self.controller.reset()

@@ -23,6 +23,13 @@ def _wall(x: float, y0: float = -2.0, y1: float = 2.0, step: float = 0.02) -> np
     return np.column_stack([np.full_like(y, x), y])
 
 
+def _returns(points: np.ndarray) -> ScanObstacles:
+    """The returns ``points`` (n, 2) in W, every one kept (one scan taken at the origin)."""
+    obs = ScanObstacles(GuardConfig(reach_m=100.0, spacing_m=0.0))
+    obs.add(0.0, np.zeros(3), np.asarray(points, dtype=float))
+    return obs
+
+
 def _estimate(p=(0.0, 0.0), v=(0.0, 0.0)) -> StateEstimate:
     return StateEstimate(0.0, np.array([*p, 1.0]), np.array([*v, 0.0]),
                          np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3))  # fmt: skip
@@ -35,14 +42,14 @@ def _setpoint(p, v=(0.0, 0.0), a=(0.0, 0.0)) -> Setpoint:
 def test_a_setpoint_clear_of_every_disc_passes_as_the_same_object() -> None:
     guard = ProximityGuard(GuardConfig(radius_m=0.3, brake_mps2=1.5))
     sp = _setpoint((0.5, 0.0), v=(1.0, 0.0))
-    assert guard.apply(sp, _estimate(), _wall(0.81)) is sp  # 0.31 m from the wall
+    assert guard.apply(sp, _estimate(), _returns(_wall(0.81))) is sp  # 0.31 m from the wall
     assert guard.engaged_ticks == 0
 
 
 def test_a_setpoint_near_a_wall_is_pushed_to_the_radius_without_feed_forward_into_it() -> None:
     guard = ProximityGuard(GuardConfig(radius_m=0.3, brake_mps2=1.5))
     sp = _setpoint((0.5, 0.2), v=(0.4, 0.3), a=(0.5, -0.2))
-    out = guard.apply(sp, _estimate((0.5, 0.2)), _wall(0.6))  # 0.1 m from the wall
+    out = guard.apply(sp, _estimate((0.5, 0.2)), _returns(_wall(0.6)))  # 0.1 m from the wall
     assert out.position[0] == pytest.approx(0.3, abs=1e-9)  # 0.3 m short of x = 0.6
     assert out.position[1] == pytest.approx(0.2) and out.position[2] == sp.position[2]
     np.testing.assert_allclose(out.velocity, [0.0, 0.3, 0.0], atol=1e-12)  # along the wall kept
@@ -56,28 +63,28 @@ def test_a_vehicle_that_cannot_stop_before_the_first_return_ahead_is_braked() ->
     wall = _wall(1.0)  # 1.0 m ahead: the disc's free run is 0.7 m
     sp = _setpoint((0.5, 0.0), v=(1.0, 0.2), a=(0.5, 0.0))
     # at 1.2 m/s the stop takes 0.48 m at 1.5 m/s^2: it fits, nothing changes
-    assert guard.apply(sp, _estimate(v=(1.2, 0.0)), wall) is sp
+    assert guard.apply(sp, _estimate(v=(1.2, 0.0)), _returns(wall)) is sp
     # at 1.5 m/s it takes 0.75 m: the setpoint is drawn back to the free run, 0.7 m ahead
     # of the vehicle at most (it is 0.5 m ahead: it stays), without feed-forward along it
-    out = guard.apply(sp, _estimate(v=(1.5, 0.0)), wall)
+    out = guard.apply(sp, _estimate(v=(1.5, 0.0)), _returns(wall))
     np.testing.assert_allclose(out.position, sp.position)
     np.testing.assert_allclose(out.velocity, [0.0, 0.2, 0.0], atol=1e-12)
     np.testing.assert_allclose(out.acceleration, [0.0, 0.0, 0.0], atol=1e-12)
     # a post 1.0 m ahead, the setpoint 0.8 m ahead and 0.4 m aside (clear of the post's
     # disc): drawn back along the motion to the 0.7 m of free run
     post = np.array([[1.0, 0.0]])
-    out = guard.apply(_setpoint((0.8, 0.4)), _estimate(v=(1.5, 0.0)), post)
+    out = guard.apply(_setpoint((0.8, 0.4)), _estimate(v=(1.5, 0.0)), _returns(post))
     np.testing.assert_allclose(out.position[:2], [0.7, 0.4], atol=1e-12)
     # a wall beside the motion (0.35 m across) is not ahead: passing it at speed is fine
     beside = np.column_stack([np.linspace(0.0, 3.0, 151), np.full(151, 0.35)])
-    assert guard.apply(sp, _estimate(v=(1.5, 0.0)), beside) is sp
+    assert guard.apply(sp, _estimate(v=(1.5, 0.0)), _returns(beside)) is sp
 
 
 def test_a_setpoint_in_a_corner_leaves_both_walls_discs() -> None:
     corner = np.vstack([_wall(1.0, -2.0, 1.0), np.column_stack([np.linspace(-2, 1, 151),
                                                                  np.full(151, 1.0)])])  # fmt: skip
     guard = ProximityGuard(GuardConfig(radius_m=0.3))
-    out = guard.apply(_setpoint((0.9, 0.85)), _estimate((0.5, 0.5)), corner)
+    out = guard.apply(_setpoint((0.9, 0.85)), _estimate((0.5, 0.5)), _returns(corner))
     d = np.hypot(*(corner - out.position[:2]).T).min()
     assert d >= 0.3 - 1e-6
     assert out.position[0] <= 0.7 + 1e-6 and out.position[1] <= 0.7 + 1e-6
@@ -85,8 +92,9 @@ def test_a_setpoint_in_a_corner_leaves_both_walls_discs() -> None:
 
 def test_the_guard_is_off_at_radius_zero_and_with_no_returns() -> None:
     sp = _setpoint((0.5, 0.0))
-    assert ProximityGuard(GuardConfig(radius_m=0.0)).apply(sp, _estimate(), _wall(0.55)) is sp
-    assert ProximityGuard().apply(sp, _estimate(), np.zeros((0, 2))) is sp
+    off = ProximityGuard(GuardConfig(radius_m=0.0))
+    assert off.apply(sp, _estimate(), _returns(_wall(0.55))) is sp
+    assert ProximityGuard().apply(sp, _estimate(), _returns(np.zeros((0, 2)))) is sp
 
 
 def test_returns_move_with_the_filters_corrections_and_expire() -> None:
@@ -94,9 +102,11 @@ def test_returns_move_with_the_filters_corrections_and_expire() -> None:
     body = np.array([[1.0, 0.0], [0.0, 2.0], [3.0, 0.0]])  # the last is beyond reach
     obs.add(10.0, np.array([1.0, 1.0, math.pi / 2]), body)
     np.testing.assert_allclose(obs.world(), [[1.0, 2.0], [-1.0, 1.0]], atol=1e-12)
+    np.testing.assert_allclose(obs.near(), [1.0, 1.0, 1.0], atol=1e-12)  # scanner, nearest
     # the filter's pose jumps by +0.5 m in x and turns by 90 deg about its own position
     obs.move(np.array([1.0, 1.0, math.pi / 2]), np.array([1.5, 1.0, math.pi]))
     np.testing.assert_allclose(obs.world(), [[0.5, 1.0], [1.5, -1.0]], atol=1e-12)
+    np.testing.assert_allclose(obs.near(), [1.5, 1.0, 1.0], atol=1e-12)
     obs.add(10.5, np.array([0.0, 0.0, 0.0]), np.array([[0.5, 0.0]]))
     assert len(obs.world()) == 3  # the first scan is still within memory
     obs.add(11.2, np.array([0.0, 0.0, 0.0]), np.array([[0.7, 0.0]]))
@@ -143,7 +153,7 @@ def test_manual_sticks_into_a_wall_stop_the_hold_point_at_the_radius() -> None:
     point to the guard's radius and no further, and pulling back moves it at once."""
     home = np.array([1.0, 2.0, 0.1])
     m = Mission(WaypointTask(np.array([[1.0, 2.0, 1.0]])), MissionConfig(hover_s=100.0))
-    wall = _wall(2.0, 0.0, 4.0)
+    wall = _returns(_wall(2.0, 0.0, 4.0))
     pos, t = home.copy(), 0.0
 
     def step(pos: np.ndarray) -> np.ndarray:
