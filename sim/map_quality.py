@@ -55,10 +55,35 @@ def reachable_free(
 
 
 def _states_at_true_cells(built: OccupancyGrid, truth: OccupancyGrid) -> np.ndarray:
-    """(H, W) built-map states looked up at the true grid's cell centres."""
-    iy, ix = np.mgrid[0 : truth.height, 0 : truth.width]
-    centres = truth.cell_to_world(np.stack([ix, iy], axis=-1))
-    return built.state_at(centres)
+    """(H, W) built-map states at the true grid's cell centres (UNKNOWN outside ``built``).
+
+    When the two grids share their lattice (the maps built in flight do: docs/slam.md,
+    "Session 16"), the overlap is one slice; otherwise every centre is looked up. Measured
+    cause: the lookup of every centre at 1 Hz took 11 % of a whole office explore."""
+    shift = _lattice_shift(built, truth)
+    if shift is None:
+        iy, ix = np.mgrid[0 : truth.height, 0 : truth.width]
+        return built.state_at(truth.cell_to_world(np.stack([ix, iy], axis=-1)))
+    dx, dy = shift
+    out = np.full((truth.height, truth.width), UNKNOWN, dtype=np.int8)
+    x0, x1 = max(0, -dx), min(truth.width, built.width - dx)
+    y0, y1 = max(0, -dy), min(truth.height, built.height - dy)
+    if x0 < x1 and y0 < y1:
+        out[y0:y1, x0:x1] = built.states()[y0 + dy : y1 + dy, x0 + dx : x1 + dx]
+    return out
+
+
+def _lattice_shift(built: OccupancyGrid, truth: OccupancyGrid) -> tuple[int, int] | None:
+    """(dx, dy) [cells] with true cell (ix, iy) = built cell (ix + dx, iy + dy) when both
+    grids are axis-aligned with the same cells on one lattice; None otherwise."""
+    res = truth.resolution
+    if built.origin[2] != 0.0 or truth.origin[2] != 0.0 or abs(built.resolution - res) > 1e-9 * res:
+        return None
+    shift = ((truth.origin[0] - built.origin[0]) / res, (truth.origin[1] - built.origin[1]) / res)
+    cells = (round(shift[0]), round(shift[1]))
+    if abs(shift[0] - cells[0]) > 1e-6 or abs(shift[1] - cells[1]) > 1e-6:
+        return None
+    return cells
 
 
 @dataclass(frozen=True)

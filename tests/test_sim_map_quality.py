@@ -26,6 +26,23 @@ def test_scores_of_a_hand_made_map() -> None:
     assert q.map_precision == pytest.approx(8 / 9)
 
 
+@pytest.mark.parametrize(
+    "origin",
+    [(0.3, -0.2, 0.0), (-0.5, 0.7, 0.0), (2.0, 1.6, 0.0), (0.33, 0.02, 0.0), (0.3, 0.2, 0.1)],
+)
+def test_states_at_true_cells_equal_a_lookup_of_every_centre(origin) -> None:
+    """Same lattice (the slice, the built map overlapping the truth's corner, its middle, or
+    beyond it), off the lattice and turned (the lookup): the same states at every centre."""
+    from sim.map_quality import _states_at_true_cells
+
+    rng = np.random.default_rng(1)
+    truth = OccupancyGrid.from_states(np.zeros((20, 30)), 0.1, (0.0, 0.0, 0.0))
+    built = OccupancyGrid.from_states(rng.choice([-1, 0, 100], size=(12, 9)), 0.1, origin)
+    iy, ix = np.mgrid[0:20, 0:30]
+    expected = built.state_at(truth.cell_to_world(np.stack([ix, iy], axis=-1)))
+    assert np.array_equal(_states_at_true_cells(built, truth), expected)
+
+
 @pytest.fixture(scope="module")
 def office_scans():
     """600 URG-04LX-like scans (683 beams, 240 deg, 5.6 m, 1 % range noise) from random known
