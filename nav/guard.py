@@ -13,17 +13,21 @@ horizontal position and velocity and ``R`` the guard's radius:
    radius ``R`` around every return (the deepest first, ``iterations`` times), and its
    feed-forward velocity and acceleration lose their components toward the return.
 2. **Stoppable before the first return ahead.** Along the motion ``u = v / |v|``, the free run
-   ``s`` is how far the disc of radius ``R`` centred at ``p`` moves before it touches a
-   return (a return at ``a`` along and ``l < R`` across: ``s = a - sqrt(R^2 - l^2)``). When
-   ``|v|^2 / (2 a_brake) > s``, the setpoint is drawn back to at most ``s`` ahead of ``p``
-   along ``u``, without feed-forward along ``u``: the position loop brakes.
+   ``s`` is how far the disc of radius ``R_s`` (``stop_radius_m``, the body's own radius and a
+   little) centred at ``p`` moves before it touches a return (a return at ``a`` along and
+   ``l < R_s`` across: ``s = a - sqrt(R_s^2 - l^2)``). When ``|v|^2 / (2 a_brake) > s``, the
+   setpoint is drawn back to at most ``s`` ahead of ``p`` along ``u``, without feed-forward
+   along ``u`` or toward that return: the position loop brakes.
 
 A path planned on a right map keeps its setpoints farther from walls than ``R`` and stops
 before them at the reference's own deceleration, so neither rule fires in normal flight; a
 setpoint that passes both is returned unchanged (the same object). Rule 2 looks only along
 the motion: a disc grown with the closing speed toward every return, tried first, drew the
 reference back as the vehicle turned past a corner, and the transient swung it into the
-opposite wall of a 0.75 m slot (docs/planning.md, "Session 17").
+opposite wall of a 0.75 m slot (docs/planning.md, "Session 17"). And it looks only as wide as
+the body: with ``R`` (0.30 m) it braked the vehicle passing a block's corner 0.29 m aside,
+again and again, while the path's feed-forward across the motion, kept, pushed it into the
+corner (office seed 21, docs/planning.md, "Session 18").
 
 The guard is a last line, not a planner: it sees the laser's plane only, and behind the
 scanner's field of view only what ``memory_s`` of earlier scans saw.
@@ -54,14 +58,20 @@ class GuardConfig:
     # [m/s^2] the vehicle must be able to stop before the first return ahead at this (rule
     # 2); the reference itself brakes at 1 m/s^2 before its goals, 0.35 m or more from walls
     brake_mps2: float = 1.5
+    # [m] rule 2's disc: the body's 0.225 m plus 0.025 m. A return beside the motion farther
+    # than this is passed, not braked for (rule 1 keeps the setpoint off it)
+    stop_radius_m: float = 0.25
     reach_m: float = 2.5  # [m] returns farther than this from the scanner are not kept
     memory_s: float = 0.5  # [s] returns of earlier scans kept (the scanner's blind sector)
     spacing_m: float = 0.04  # [m] returns closer than this along a scan are one (speed)
     iterations: int = 4  # projections per setpoint (a corner needs two)
 
     def __post_init__(self) -> None:
-        if min(self.radius_m, self.reach_m, self.memory_s, self.spacing_m) < 0.0:
-            raise ValueError("radius_m, reach_m, memory_s and spacing_m must not be negative")
+        if min(self.radius_m, self.stop_radius_m, self.reach_m, self.memory_s,
+               self.spacing_m) < 0.0:  # fmt: skip
+            raise ValueError(
+                "radius_m, stop_radius_m, reach_m, memory_s and spacing_m must not be negative"
+            )
         if self.brake_mps2 <= 0.0 or self.iterations < 1:
             raise ValueError("brake_mps2 must be positive and iterations at least 1")
 
@@ -175,14 +185,16 @@ def _nearest(obs, qx, qy):  # noqa: ANN001, ANN202 (numba kernel)
 
 
 @kernel
-def _guard(obs, rx, ry, px, py, ux, uy, radius, iterations):  # noqa: ANN001, ANN202 (numba)
+def _guard(obs, rx, ry, px, py, ux, uy, radius, stop_radius, iterations):  # noqa: ANN001, ANN202
     """Both rules' geometry (module docstring) against the returns ``obs`` (m, 2).
 
     Rule 1: the point ``(rx, ry)`` moved out of every return's disc of ``radius``, the
-    deepest penetration first, ``iterations`` times. Rule 2: how far the disc of ``radius``
-    at ``(px, py)`` moves along the unit ``(ux, uy)`` ((0, 0): not moving) before it touches a
-    return. Returns (x, y, nx, ny, run): the moved point, the unit direction it was last
-    pushed along ((0, 0) when it was clear) and the free run [m] (inf when nothing is ahead).
+    deepest penetration first, ``iterations`` times. Rule 2: how far the disc of
+    ``stop_radius`` at ``(px, py)`` moves along the unit ``(ux, uy)`` ((0, 0): not moving)
+    before it touches a return. Returns (x, y, nx, ny, run, hx, hy): the moved point, the
+    unit direction it was last pushed along ((0, 0) when it was clear), the free run [m] (inf
+    when nothing is ahead) and the unit direction from ``(px, py)`` to the return that ends
+    it ((0, 0) for none).
     """
     r2 = radius * radius
     nx = ny = 0.0
@@ -201,6 +213,8 @@ def _guard(obs, rx, ry, px, py, ux, uy, radius, iterations):  # noqa: ANN001, AN
         rx, ry = rx + worst * wx, ry + worst * wy
         nx, ny = wx, wy
     run = math.inf
+    hx = hy = 0.0
+    s2 = stop_radius * stop_radius
     if ux != 0.0 or uy != 0.0:
         for i in range(obs.shape[0]):
             dx, dy = obs[i, 0] - px, obs[i, 1] - py
@@ -208,10 +222,13 @@ def _guard(obs, rx, ry, px, py, ux, uy, radius, iterations):  # noqa: ANN001, AN
             if along <= 0.0:
                 continue
             across = dx * uy - dy * ux
-            if across * across >= r2:
+            if across * across >= s2:
                 continue
-            run = min(run, along - math.sqrt(r2 - across * across))
-    return rx, ry, nx, ny, run
+            free = along - math.sqrt(s2 - across * across)
+            if free < run:
+                d = math.sqrt(dx * dx + dy * dy)
+                run, hx, hy = free, dx / d, dy / d
+    return rx, ry, nx, ny, run, hx, hy
 
 
 class ProximityGuard:
@@ -254,19 +271,20 @@ class ProximityGuard:
         qx, qy, nearest = obstacles.near()
         if (
             nearest - math.hypot(pos[0] - qx, pos[1] - qy) >= cfg.radius_m
-            and nearest - math.hypot(p[0] - qx, p[1] - qy) - cfg.radius_m >= stop
+            and nearest - math.hypot(p[0] - qx, p[1] - qy) - cfg.stop_radius_m >= stop
         ):
             return sp  # no return near enough for either rule  # fmt: skip
         ux, uy = (float(v[0]) / speed, float(v[1]) / speed) if speed > 1e-3 else (0.0, 0.0)
         cx, cy, c, s = obstacles.transform  # the kernel works in the returns' own frame
         frx, fry = obstacles.to_frame(float(pos[0]), float(pos[1]))
         fpx, fpy = obstacles.to_frame(float(p[0]), float(p[1]))
-        frx, fry, fnx, fny, run = _guard(
+        frx, fry, fnx, fny, run, fhx, fhy = _guard(
             obstacles.frame, frx, fry, fpx, fpy, c * ux + s * uy, -s * ux + c * uy,
-            cfg.radius_m, cfg.iterations,
+            cfg.radius_m, cfg.stop_radius_m, cfg.iterations,
         )  # fmt: skip
         rx, ry = c * frx - s * fry + cx, s * frx + c * fry + cy
         nx, ny = c * fnx - s * fny, s * fnx + c * fny
+        hx, hy = c * fhx - s * fhy, s * fhx + c * fhy
         moved = nx != 0.0 or ny != 0.0
         if moved:
             pos = np.array([rx, ry, pos[2]])
@@ -275,7 +293,8 @@ class ProximityGuard:
             back = float((pos[0] - p[0]) * ux + (pos[1] - p[1]) * uy) - max(run, 0.0)
             if back > 0.0:
                 pos = np.array([pos[0] - back * ux, pos[1] - back * uy, pos[2]])
-            vel, acc = _without_toward(vel, ux, uy), _without_toward(acc, ux, uy)
+            for wx, wy in ((ux, uy), (hx, hy)):  # along the motion, toward the return
+                vel, acc = _without_toward(vel, wx, wy), _without_toward(acc, wx, wy)
             moved = True
         if not moved:
             return sp
