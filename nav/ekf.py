@@ -16,7 +16,6 @@ newer than the last one of the same sensor, are rejected and counted.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -217,18 +216,6 @@ def _consider_gain(K: np.ndarray, R: np.ndarray, consider_std: float) -> np.ndar
     K[0:2] = keep @ K[0:2]
     K[3:5] = keep @ K[3:5]
     return K
-
-
-def _moved_pose(msg: object, change: np.ndarray) -> object:
-    """A buffered pose measurement in the frame moved by ``change`` (:meth:`ErrorStateEkf.
-    move_frame`): its pose composed, its covariance turned."""
-    assert isinstance(msg, PoseMeasurement)
-    c, s = math.cos(float(change[2])), math.sin(float(change[2]))
-    g = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    x, y, yaw = (float(v) for v in msg.pose)
-    pose = np.array([c * x - s * y + float(change[0]), s * x + c * y + float(change[1]),
-                     float(wrap_angle(yaw + float(change[2])))])  # fmt: skip
-    return dataclasses.replace(msg, pose=pose, covariance=g @ msg.covariance @ g.T)
 
 
 class ErrorStateEkf:
@@ -520,41 +507,6 @@ class ErrorStateEkf:
     def add_pose(self, measurement: PoseMeasurement) -> bool:
         """Fuse a scan-match pose at the stamp of its scan (replaying the IMU since then)."""
         return self._add("pose", measurement.stamp, measurement)
-
-    def move_frame(self, change: np.ndarray) -> None:
-        """The frame of the pose measurements moved: a pose ``a`` of the old frame is the pose
-        ``change (+) a`` (3,) (x [m], y [m], yaw [rad]) of the new one. The state, its
-        buffered history and the buffered pose measurements are carried over; velocity,
-        biases and the confidence are not touched (the move says where the frame is, nothing
-        about the motion).
-
-        A SLAM's pose-graph optimization moves its frame (the loop closures and heading
-        priors correct where the front end is). Fused as a pose measurement, a move of 20 cm
-        was gated out three times, then taken with the inflated covariance of the fading
-        memory (``_fade``): the velocity and the accelerometer bias took part of it and the
-        estimate then slid along the next rack aisle by 12 % of the distance flown (warehouse
-        explore seed 2, 156.6 s; docs/ekf.md, "Frame moves")."""
-        yaw = float(change[2])
-        c, s = math.cos(yaw), math.sin(yaw)
-        t = np.array([float(change[0]), float(change[1])])
-        rot = np.array([[c, -s], [s, c]])
-        turn = np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)])  # about z of W
-        g = np.eye(15)
-        g[0:2, 0:2] = rot  # dp and dv are in W; the attitude error and the biases in B
-        g[3:5, 3:5] = rot
-
-        def carry(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            x = x.copy()
-            x[0:2] = rot @ x[0:2] + t
-            x[3:5] = rot @ x[3:5]
-            x[6:10] = em.quat_multiply(turn, x[6:10])
-            return x, g @ P @ g.T
-
-        self._x, self._P = carry(self._x, self._P)
-        for step in self._history:
-            step.x, step.P = carry(step.x, step.P)
-            step.events = [(st, name, _moved_pose(msg, change) if name == "pose" else msg)
-                           for st, name, msg in step.events]  # fmt: skip
 
     def skip_pose(self, stamp: float) -> None:
         """A scan at ``stamp`` [s] had too few returns within the laser's range to match (open

@@ -23,9 +23,8 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -76,12 +75,6 @@ class Localizer(Protocol):
         seeded by ``prior`` (3,) (the EKF pose at ``stamp`` [s]); ``motion`` (3,) is the
         filter's motion since the previous scan, in that scan's body frame, without the
         corrections of pose measurements (None: the first scan). None when it fails."""
-        ...
-
-    def frame_change(self) -> np.ndarray | None:
-        """How the last :meth:`localize` moved the map frame: (3,) ``change`` with a pose
-        ``a`` of the old frame now ``change (+) a`` (a SLAM's pose-graph optimization), or
-        None when it stayed."""
         ...
 
     @property
@@ -142,9 +135,6 @@ class MapLocalizer:
         """
         result = self.matcher.match(points_xy[kinds == WALL], prior)
         return result if result.inlier_fraction >= self.min_inlier_fraction else None
-
-    def frame_change(self) -> None:
-        """None: the floorplan's frame never moves."""
 
     uses_heading = False  # the floorplan fixes the heading (the EKF fuses the compass)
 
@@ -254,7 +244,7 @@ class SlamLocalizer:
         # the front end's drift; with 2 x 4 s the office loop's front end drifted 19.6 cm /
         # 16.5 mrad, with 2 x 6 s 5.3 cm / 7.8 mrad (docs/slam.md)
         # the filter's own motion between two scans (the odometry of the front end, without
-        # the corrections of the scan poses: Navigator._carry) is off by 2.4 mm and 0.13
+        # the corrections of the scan poses: Navigator._fuse_pose) is off by 2.4 mm and 0.13
         # mrad RMS at 10 Hz (warehouse explore, seed 5): the match's prior. At 0.3 mrad
         # instead of 3 the gyro holds the heading from scan to scan against the range noise;
         # 20 warehouse explores: median ATE 17.7 -> 12.4 cm, heading 0.76 -> 0.43 deg
@@ -301,7 +291,6 @@ class SlamLocalizer:
         # / 10.8 cm (docs/slam.md, "Compass heading priors")
         self.heading_std: float | None = 0.03  # [rad]
         self.heading_gate = CompassDisturbanceGate()
-        self._frame_change: np.ndarray | None = None
 
     def localize(
         self,
@@ -314,7 +303,6 @@ class SlamLocalizer:
         """Add the scan to the SLAM with ``motion`` as its odometry (``prior`` is not used:
         the SLAM's frame is its own); its pose and covariance (None for the first scan or a
         failed match), after mapping it."""
-        self._frame_change = None
         odom = None if motion is None else np.asarray(motion, dtype=float)
         if odom is not None and not (
             np.all(np.isfinite(odom)) and math.hypot(odom[0], odom[1]) <= self.max_step_m
@@ -328,11 +316,7 @@ class SlamLocalizer:
             predicted = self.slam.to_global(compose(self.slam.local[-1], odom))
             yaw = self.heading_gate.check(stamp, float(predicted[2]))
             heading = None if yaw is None else (yaw, self.heading_std)
-        before = self.slam.global_from_local.copy()
         pose = self.slam.add_scan(stamp, points_xy, kinds, odom, heading)
-        after = self.slam.global_from_local
-        if not np.array_equal(before, after):  # new = after (+) local = after (+) before^-1 (+) old
-            self._frame_change = compose(after, relative_pose(before, np.zeros(3)))
         self._stamp = stamp
         rebuilt = self.slam.n_optimizations != self._optimizations and self._rebuild_map()
         if not rebuilt and scan_due(stamp, self._inserted_stamp, self.map_insert_period_s):
@@ -344,11 +328,6 @@ class SlamLocalizer:
         # error, which the pose measurement must include to keep the EKF consistent
         cov = match.covariance + np.diag(np.square(self.map_error_std))
         return dataclasses.replace(match, pose=pose, covariance=cov)
-
-    def frame_change(self) -> np.ndarray | None:
-        """How the last :meth:`localize` moved the map frame (a pose-graph optimization
-        during it: the front end's place in the map moved with the graph), or None."""
-        return self._frame_change
 
     @property
     def uses_heading(self) -> bool:
@@ -450,11 +429,9 @@ class Navigator:
         self.start_position = np.asarray(start_position, dtype=float)
         self._align_imu: list[ImuSample] = []
         self._align_compass: list[CompassReading] = []
-        # (due [s], pose measurement or None, frame change or None): a localized scan's
-        # results, taken ``match_latency_s`` after its scan
-        self._pending: deque[tuple[float, PoseMeasurement | None, np.ndarray | None]] = deque()
+        self._pending: deque[tuple[float, PoseMeasurement]] = deque()
         # (3,) the filter's planar pose at the last localized scan, moved with the filter by
-        # every pose measurement fused since (see ``_carry``) [m, m, rad]
+        # every pose measurement fused since (see ``_fuse_pose``) [m, m, rad]
         self._prev_prior: np.ndarray | None = None
         # the recent scans' wall returns, at the filter's corrections (nav.guard)
         self.obstacles = ScanObstacles(guard)
@@ -484,16 +461,11 @@ class Navigator:
             self.ekf.add_rest(sample.stamp, self._rest_z)
             self._last_rest = sample.stamp
         while self._pending and self._pending[0][0] <= sample.stamp:
-            _, measurement, change = self._pending.popleft()
-            if change is not None:  # the measurement, if any, is in the moved frame
-                self._carry(self.ekf.move_frame, change)
-            if measurement is not None:
-                self._carry(self.ekf.add_pose, measurement)
+            self._fuse_pose(self._pending.popleft()[1])
         self._estimate = None
 
-    def _carry(self, update: Callable[[Any], object], arg: Any) -> None:
-        """Apply ``update(arg)`` to the filter (a pose measurement, a move of the map frame) and
-        move the last scan's prior and the guard's returns with the filter's jump.
+    def _fuse_pose(self, measurement: PoseMeasurement) -> None:
+        """Fuse a pose measurement, and move the last scan's prior with the filter's jump.
 
         The motion the localizer gets between two scans must be the filter's own (IMU,
         compass, altimeter), not the corrections made by the scan poses it gave: with
@@ -503,7 +475,7 @@ class Navigator:
         new one. Without this every correction came back in the next prior and was counted
         twice (docs/slam.md, "Session 9"). The proximity guard's returns move the same way."""
         before = self._planar_pose()
-        update(arg)
+        self.ekf.add_pose(measurement)
         after = self._planar_pose()
         if self._prev_prior is not None:
             self._prev_prior = compose(after, relative_pose(before, self._prev_prior))
@@ -560,15 +532,12 @@ class Navigator:
         motion = None if self._prev_prior is None else relative_pose(self._prev_prior, prior)
         self._prev_prior = prior
         match = self.localizer.localize(points, kinds, prior, scan.stamp, motion)
-        change = self.localizer.frame_change()
         if match is None:
             self.scans_unmatched += 1
-        else:
-            self.last_match = match
-            self.scans_matched += 1
-        if match is not None or change is not None:
-            measurement = None if match is None else match.to_measurement(scan.stamp)
-            self._pending.append((scan.stamp + cfg.match_latency_s, measurement, change))
+            return
+        self.last_match = match
+        self.scans_matched += 1
+        self._pending.append((scan.stamp + cfg.match_latency_s, match.to_measurement(scan.stamp)))
 
     # ------------------------------------------------------------------ outputs
     @property

@@ -10,7 +10,7 @@ from nav.ekf import EkfConfig
 from nav.msgs import LaserScan
 from nav.navigator import Navigator, NavigatorConfig
 from nav.slam.matcher import ScanMatch
-from nav.slam.posegraph import compose, relative_pose
+from nav.slam.posegraph import relative_pose
 
 
 class _ShiftedLocalizer:
@@ -19,26 +19,15 @@ class _ShiftedLocalizer:
 
     uses_heading = False
 
-    def __init__(self, truth, shift: np.ndarray, move=None, report: bool = True) -> None:  # noqa: ANN001
-        # truth: stamp -> pose; move: (stamp [s], change (3,)): from then on the frame is
-        # moved by ``change`` (said by frame_change() when ``report``)
-        self.truth, self.shift, self.move, self.report = truth, shift, move, report
+    def __init__(self, truth, shift: np.ndarray) -> None:  # noqa: ANN001 (stamp -> pose)
+        self.truth, self.shift = truth, shift
         self.motions: list[tuple[float, np.ndarray | None]] = []
-        self._moved = self._change = None
 
     def localize(self, points_xy, kinds, prior, stamp, motion=None):  # noqa: ANN001, ANN201
         self.motions.append((stamp, motion))
         pose = self.truth(stamp) + self.shift
-        self._change = None
-        if self.move is not None and stamp >= self.move[0]:
-            if self._moved is None:
-                self._moved = self._change = self.move[1]
-            pose = compose(self.move[1], pose)
         cov = np.diag([0.01**2, 0.01**2, 0.002**2])
         return ScanMatch(pose, cov, 1.0, 0.01, 1, True, 1.0)
-
-    def frame_change(self) -> np.ndarray | None:
-        return self._change if self.report else None
 
     def add_heading(self, stamp: float, yaw: float) -> None: ...
 
@@ -86,37 +75,6 @@ def test_the_localizer_gets_the_filters_motion_without_its_own_corrections() -> 
     # the filter's velocity takes part of the jump (up to 7 mm per step); the difference of
     # the priors would have handed the localizer the 0.17 m jump of the first fused pose
     assert errors[:, :2].max() < 0.01 and errors[:, 2].max() < 0.001
-
-
-def test_a_moved_map_frame_is_carried_over_not_fused() -> None:
-    # at 3 s the localizer's frame moves by 0.25 m, -0.15 m, 0.04 rad (a pose-graph
-    # optimization): said as a frame change, the filter follows at once, its velocity turned
-    # with it; fused as a pose, the jump is gated out, then forced in by the fading memory
-    # with the velocity taking part of it
-    flight = synthetic_flight(3, 6.0, EkfConfig())
-    poses = np.c_[flight.x[:, 0:2], [yaw_from_quaternion(q) for q in flight.x[:, 6:10]]]
-
-    def truth(stamp: float) -> np.ndarray:
-        return poses[int(round((stamp - flight.t[0]) / (flight.t[1] - flight.t[0])))]
-
-    change = np.array([0.25, -0.15, 0.04])
-    c, s = np.cos(change[2]), np.sin(change[2])
-    turned = np.array([[c, -s], [s, c]])
-    v_true = turned @ flight.x[-1, 3:5]
-    end = compose(change, poses[-1])
-    results = {}
-    for report in (True, False):
-        loc = _ShiftedLocalizer(truth, np.zeros(3), move=(3.0, change), report=report)
-        nav = _fly(flight, loc, np.full(360, 2.0))
-        est = nav.estimate()
-        results[report] = (
-            nav.ekf.health.pose.rejected,
-            float(np.hypot(*(est.position[:2] - end[:2]))),
-            float(np.hypot(*(est.velocity[:2] - v_true))),
-        )
-    rejected, position_error, velocity_error = results[True]
-    assert rejected == 0 and position_error < 0.02 and velocity_error < 0.02
-    assert results[False][0] >= 3  # the old way: the jump gated out first
 
 
 def test_scans_with_nothing_in_range_keep_the_pose_stream_alive() -> None:
