@@ -13,9 +13,9 @@ horizontal position and velocity and ``R`` the guard's radius:
    radius ``R`` around every return (the deepest first, ``iterations`` times), and its
    feed-forward velocity and acceleration lose their components toward the return.
 2. **Stoppable before the first return ahead.** Along the motion ``u = v / |v|``, the free run
-   ``s`` is how far the disc of radius ``R_s`` (``stop_radius_m``, the body's own radius and a
-   little) centred at ``p`` moves before it touches a return (a return at ``a`` along and
-   ``l < R_s`` across: ``s = a - sqrt(R_s^2 - l^2)``). When ``|v|^2 / (2 a_brake) > s``, the
+   ``s`` is how far the disc of radius ``R_s`` (``stop_radius_m``, by default ``R``) centred
+   at ``p`` moves before it touches a return (a return at ``a`` along and ``l < R_s``
+   across: ``s = a - sqrt(R_s^2 - l^2)``). When ``|v|^2 / (2 a_brake) > s``, the
    setpoint is drawn back to at most ``s`` ahead of ``p`` along ``u``, without feed-forward
    along ``u`` or toward that return: the position loop brakes.
 
@@ -24,10 +24,10 @@ before them at the reference's own deceleration, so neither rule fires in normal
 setpoint that passes both is returned unchanged (the same object). Rule 2 looks only along
 the motion: a disc grown with the closing speed toward every return, tried first, drew the
 reference back as the vehicle turned past a corner, and the transient swung it into the
-opposite wall of a 0.75 m slot (docs/planning.md, "Session 17"). And it looks only as wide as
-the body: with ``R`` (0.30 m) it braked the vehicle passing a block's corner 0.29 m aside,
-again and again, while the path's feed-forward across the motion, kept, pushed it into the
-corner (office seed 21, docs/planning.md, "Session 18").
+opposite wall of a 0.75 m slot (docs/planning.md, "Session 17"). And when it brakes, the
+feed-forward toward the return that stops it goes too: braked beside a block's corner 0.29 m
+aside, the vehicle was pushed into it by the path's feed-forward across the motion (office
+seed 21, docs/planning.md, "Session 18").
 
 The guard is a last line, not a planner: it sees the laser's plane only, and behind the
 scanner's field of view only what ``memory_s`` of earlier scans saw.
@@ -58,9 +58,11 @@ class GuardConfig:
     # [m/s^2] the vehicle must be able to stop before the first return ahead at this (rule
     # 2); the reference itself brakes at 1 m/s^2 before its goals, 0.35 m or more from walls
     brake_mps2: float = 1.5
-    # [m] rule 2's disc: the body's 0.225 m plus 0.025 m. A return beside the motion farther
-    # than this is passed, not braked for (rule 1 keeps the setpoint off it)
-    stop_radius_m: float = 0.25
+    # [m] rule 2's disc: a return beside the motion farther than this is passed, not braked
+    # for. At 0.25 m (the body plus 2.5 cm) a whole warehouse explore (seed 0) grazed a rack
+    # in the lurch after an 86 cm correction, which 0.30 m had braked for (docs/planning.md,
+    # "Session 18")
+    stop_radius_m: float = 0.30
     reach_m: float = 2.5  # [m] returns farther than this from the scanner are not kept
     memory_s: float = 0.5  # [s] returns of earlier scans kept (the scanner's blind sector)
     spacing_m: float = 0.04  # [m] returns closer than this along a scan are one (speed)

@@ -58,7 +58,7 @@ def test_a_setpoint_near_a_wall_is_pushed_to_the_radius_without_feed_forward_int
 
 
 def test_a_vehicle_that_cannot_stop_before_the_first_return_ahead_is_braked() -> None:
-    cfg = GuardConfig(radius_m=0.3, stop_radius_m=0.3, brake_mps2=1.5)
+    cfg = GuardConfig(radius_m=0.3, brake_mps2=1.5)
     guard = ProximityGuard(cfg)
     wall = _wall(1.0)  # 1.0 m ahead: the disc's free run is 0.7 m
     sp = _setpoint((0.5, 0.0), v=(1.0, 0.2), a=(0.5, 0.0))
@@ -80,17 +80,11 @@ def test_a_vehicle_that_cannot_stop_before_the_first_return_ahead_is_braked() ->
     assert guard.apply(sp, _estimate(v=(1.5, 0.0)), _returns(beside)) is sp
 
 
-def test_rule_two_looks_as_wide_as_the_body_and_drops_feed_forward_toward_the_return() -> None:
-    # a block's corner 0.28 m beside the motion at 1.5 m/s: beyond the body's 0.25 m, passed
-    # (rule 2 with the 0.30 m of rule 1 braked for it: office seed 21)
-    bottom = np.column_stack([np.linspace(0.3, 0.6, 16), np.full(16, 0.28)])
-    block = np.vstack([bottom, np.column_stack([np.full(16, 0.3), np.linspace(0.28, 1.0, 16)])])
-    sp = _setpoint((0.3, -0.05), v=(1.0, 0.0))  # 0.33 m from the corner: rule 1 holds
-    fast = _estimate(v=(1.5, 0.0))
-    assert ProximityGuard().apply(sp, fast, _returns(block)) is sp
-    assert ProximityGuard(GuardConfig(stop_radius_m=0.3)).apply(sp, fast, _returns(block)) is not sp
-    # a post 0.6 m ahead and 0.2 m aside at 1.2 m/s: the free run is 0.45 m, the stop 0.48 m.
-    # The feed-forward loses what points along the motion and toward the post
+def test_braking_drops_the_feed_forward_toward_the_return_that_stops_the_vehicle() -> None:
+    # a post 0.6 m ahead and 0.2 m aside at 1.2 m/s: the free run is 0.6 - sqrt(0.3^2 -
+    # 0.2^2) = 0.38 m, the stop 0.48 m. The feed-forward loses what points along the motion
+    # and toward the post (office seed 21: the path's feed-forward across the motion, kept,
+    # pushed the braked vehicle into a block's corner)
     post = np.array([[0.6, 0.2]])
     out = ProximityGuard().apply(_setpoint((0.2, 0.0), v=(0.8, 0.6), a=(0.3, 0.4)),
                                  _estimate(v=(1.2, 0.0)), _returns(post))  # fmt: skip
@@ -98,6 +92,10 @@ def test_rule_two_looks_as_wide_as_the_body_and_drops_feed_forward_toward_the_re
     for vec in (out.velocity[:2], out.acceleration[:2]):
         assert vec[0] <= 1e-12 and vec @ toward <= 1e-12
     assert out.velocity[1] > 0.5  # the rest, across, stays
+    # rule 2's disc can be narrower than rule 1's: at 0.15 m the post 0.2 m aside is passed
+    narrow = ProximityGuard(GuardConfig(stop_radius_m=0.15))
+    sp = _setpoint((0.2, -0.15), v=(1.0, 0.0))  # 0.5 m from the post: rule 1 holds
+    assert narrow.apply(sp, _estimate(v=(1.2, 0.0)), _returns(post)) is sp
 
 
 def test_a_setpoint_in_a_corner_leaves_both_walls_discs() -> None:
