@@ -6,9 +6,16 @@ and the vehicle disagree, and a path clear on the map can run into a wall (docs/
 "Session 17"). The laser's recent returns, placed with the filter's pose at their scan and
 moved with every correction of the filter since (:class:`ScanObstacles`), are where the walls
 are *relative to the estimate*, which is what the position loop flies on.
-:class:`ProximityGuard` applies two rules to each setpoint, with ``p``, ``v`` the estimate's
+:class:`ProximityGuard` applies three rules to each setpoint, with ``p``, ``v`` the estimate's
 horizontal position and velocity and ``R`` the guard's radius:
 
+0. **Not behind a return.** When the straight line from ``p`` to the setpoint passes within
+   ``behind_m`` of a return (the setpoint is beyond a wall the laser sees), the setpoint is
+   moved back along that line to where the line first comes that close; rule 1 then pushes
+   it out of the wall's discs, on the vehicle's side. Without it a reference running through
+   a wall was pushed out of the discs on the near side until it was ``R`` beyond the wall,
+   then let go: the position loop flew at it (whole warehouse, nearest-frontier seed 2,
+   docs/planning.md, "Session 21").
 1. **Clear of every return.** The setpoint's horizontal position is moved out of the disc of
    radius ``R`` around every return (the deepest first, ``iterations`` times), and its
    feed-forward velocity and acceleration lose their components toward the return.
@@ -67,13 +74,18 @@ class GuardConfig:
     memory_s: float = 0.5  # [s] returns of earlier scans kept (the scanner's blind sector)
     spacing_m: float = 0.04  # [m] returns closer than this along a scan are one (speed)
     iterations: int = 4  # projections per setpoint (a corner needs two)
+    # [m] rule 0: a line from the vehicle to the setpoint passing this close to a return
+    # goes through the wall (kept returns lie ``spacing_m`` apart along it); at most
+    # ``radius_m``
+    behind_m: float = 0.10
 
     def __post_init__(self) -> None:
         if min(self.radius_m, self.stop_radius_m, self.reach_m, self.memory_s,
-               self.spacing_m) < 0.0:  # fmt: skip
-            raise ValueError(
-                "radius_m, stop_radius_m, reach_m, memory_s and spacing_m must not be negative"
-            )
+               self.spacing_m, self.behind_m) < 0.0:  # fmt: skip
+            raise ValueError("radius_m, stop_radius_m, reach_m, memory_s, spacing_m and "
+                             "behind_m must not be negative")  # fmt: skip
+        if 0.0 < self.radius_m < self.behind_m:  # rule 1 must push out what rule 0 moved
+            raise ValueError("behind_m must not exceed radius_m")
         if self.brake_mps2 <= 0.0 or self.iterations < 1:
             raise ValueError("brake_mps2 must be positive and iterations at least 1")
 
@@ -187,17 +199,19 @@ def _nearest(obs, qx, qy):  # noqa: ANN001, ANN202 (numba kernel)
 
 
 @kernel
-def _guard(obs, rx, ry, px, py, ux, uy, radius, stop_radius, iterations):  # noqa: ANN001, ANN202
-    """Both rules' geometry (module docstring) against the returns ``obs`` (m, 2).
+def _guard(obs, rx, ry, px, py, ux, uy, radius, stop_radius, behind, iterations):  # noqa: ANN001, ANN202
+    """The rules' geometry (module docstring) against the returns ``obs`` (m, 2).
 
-    Rule 1: the point ``(rx, ry)`` moved out of every return's disc of ``radius``, the
-    deepest penetration first, ``iterations`` times. Rule 2: how far the disc of
-    ``stop_radius`` at ``(px, py)`` moves along the unit ``(ux, uy)`` ((0, 0): not moving)
-    before it touches a return. Returns (x, y, nx, ny, run, hx, hy): the moved point, the
-    unit direction it was last pushed along ((0, 0) when it was clear), the free run [m] (inf
-    when nothing is ahead) and the unit direction from ``(px, py)`` to the return that ends
-    it ((0, 0) for none).
+    Rule 0: the point ``(rx, ry)`` moved back along the line from ``(px, py)`` to where the
+    line first comes within ``behind`` of a return. Rule 1: that point moved out of every
+    return's disc of ``radius``, the deepest penetration first, ``iterations`` times. Rule 2:
+    how far the disc of ``stop_radius`` at ``(px, py)`` moves along the unit ``(ux, uy)``
+    ((0, 0): not moving) before it touches a return. Returns (x, y, nx, ny, run, hx, hy): the
+    moved point, the unit direction rule 1 last pushed it along ((0, 0) when it was clear),
+    the free run [m] (inf when nothing is ahead) and the unit direction from ``(px, py)`` to
+    the return that ends it ((0, 0) for none).
     """
+    rx, ry = _before_returns(obs, px, py, rx, ry, behind)
     r2 = radius * radius
     nx = ny = 0.0
     for _ in range(iterations):
@@ -233,6 +247,32 @@ def _guard(obs, rx, ry, px, py, ux, uy, radius, stop_radius, iterations):  # noq
     return rx, ry, nx, ny, run, hx, hy
 
 
+@kernel
+def _before_returns(obs, px, py, rx, ry, behind):  # noqa: ANN001, ANN202 (numba kernel)
+    """(x, y): ``(rx, ry)`` moved back toward ``(px, py)`` to where the segment between them
+    first comes within ``behind`` of a return of ``obs`` (m, 2) (unchanged when it never
+    does; ``(px, py)`` when it starts that close)."""
+    lx, ly = rx - px, ry - py
+    length = math.hypot(lx, ly)
+    if length < 1e-9 or behind <= 0.0:
+        return rx, ry
+    wx, wy = lx / length, ly / length
+    b2 = behind * behind
+    first = math.inf
+    for i in range(obs.shape[0]):
+        dx, dy = obs[i, 0] - px, obs[i, 1] - py
+        across = dx * wy - dy * wx
+        if across * across >= b2:
+            continue
+        entry = dx * wx + dy * wy - math.sqrt(b2 - across * across)
+        if entry < length and dx * wx + dy * wy > 0.0 and entry < first:
+            first = entry
+    if first == math.inf:
+        return rx, ry
+    first = max(first, 0.0)
+    return px + first * wx, py + first * wy
+
+
 class ProximityGuard:
     """Keeps setpoints clear of the laser's returns (module docstring).
 
@@ -252,7 +292,7 @@ class ProximityGuard:
 
     def apply(self, sp: Setpoint, est: StateEstimate, obstacles: ScanObstacles) -> Setpoint:
         """``sp`` kept clear of the returns and stoppable before them (module docstring);
-        ``sp`` itself when both rules hold.
+        ``sp`` itself when every rule holds.
 
         Parameters
         ----------
@@ -271,18 +311,22 @@ class ProximityGuard:
         speed = math.hypot(v[0], v[1])
         stop = speed * speed / (2.0 * cfg.brake_mps2)  # [m] the stop at brake_mps2
         qx, qy, nearest = obstacles.near()
+        clear_sp = nearest - math.hypot(pos[0] - qx, pos[1] - qy)  # [m] to every return
+        clear_p = nearest - math.hypot(p[0] - qx, p[1] - qy)
+        # the segment p-sp lies within max(|p - q|, |sp - q|) of q: rule 0 holds too
         if (
-            nearest - math.hypot(pos[0] - qx, pos[1] - qy) >= cfg.radius_m
-            and nearest - math.hypot(p[0] - qx, p[1] - qy) - cfg.stop_radius_m >= stop
+            clear_sp >= cfg.radius_m
+            and clear_p - cfg.stop_radius_m >= stop
+            and clear_p >= cfg.behind_m
         ):
-            return sp  # no return near enough for either rule  # fmt: skip
+            return sp  # no return near enough for any rule
         ux, uy = (float(v[0]) / speed, float(v[1]) / speed) if speed > 1e-3 else (0.0, 0.0)
         cx, cy, c, s = obstacles.transform  # the kernel works in the returns' own frame
         frx, fry = obstacles.to_frame(float(pos[0]), float(pos[1]))
         fpx, fpy = obstacles.to_frame(float(p[0]), float(p[1]))
         frx, fry, fnx, fny, run, fhx, fhy = _guard(
             obstacles.frame, frx, fry, fpx, fpy, c * ux + s * uy, -s * ux + c * uy,
-            cfg.radius_m, cfg.stop_radius_m, cfg.iterations,
+            cfg.radius_m, cfg.stop_radius_m, cfg.behind_m, cfg.iterations,
         )  # fmt: skip
         rx, ry = c * frx - s * fry + cx, s * frx + c * fry + cy
         nx, ny = c * fnx - s * fny, s * fnx + c * fny

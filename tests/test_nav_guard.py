@@ -98,6 +98,26 @@ def test_braking_drops_the_feed_forward_toward_the_return_that_stops_the_vehicle
     assert narrow.apply(sp, _estimate(v=(1.2, 0.0)), _returns(post)) is sp
 
 
+def test_a_setpoint_beyond_a_wall_is_brought_back_to_the_vehicles_side() -> None:
+    # the vehicle hovers 0.6 m from a wall; the reference runs through it and is 0.6 m beyond
+    # (farther than the radius from every return: rule 1 alone let it go; whole warehouse,
+    # nearest-frontier seed 2, flew at it and over a rack's corner)
+    guard = ProximityGuard(GuardConfig(radius_m=0.3))
+    wall = _returns(_wall(0.6))
+    out = guard.apply(_setpoint((1.2, 0.0), v=(0.5, 0.2)), _estimate(), wall)
+    np.testing.assert_allclose(out.position[:2], [0.3, 0.0], atol=1e-6)
+    np.testing.assert_allclose(out.velocity, [0.0, 0.2, 0.0], atol=1e-12)
+    # seen obliquely: back on the near side, 0.3 m from the wall, near where the line crosses
+    out = guard.apply(_setpoint((1.2, 0.6)), _estimate(), wall)
+    assert out.position[0] == pytest.approx(0.3, abs=1e-3) and 0.0 < out.position[1] < 0.3
+    # past the wall's end (y <= 2 m) the line does not cross it: nothing changes
+    sp = _setpoint((1.2, 3.0))
+    assert guard.apply(sp, _estimate((0.0, 2.5)), wall) is sp
+    # off (behind_m 0), the setpoint beyond the wall passes as before
+    sp = _setpoint((1.2, 0.0))
+    assert ProximityGuard(GuardConfig(behind_m=0.0)).apply(sp, _estimate(), wall) is sp
+
+
 def test_a_setpoint_in_a_corner_leaves_both_walls_discs() -> None:
     corner = np.vstack([_wall(1.0, -2.0, 1.0), np.column_stack([np.linspace(-2, 1, 151),
                                                                  np.full(151, 1.0)])])  # fmt: skip
@@ -131,7 +151,11 @@ def test_returns_move_with_the_filters_corrections_and_expire() -> None:
     np.testing.assert_allclose(obs.world(), [[0.5, 0.0], [0.7, 0.0]], atol=1e-12)
 
 
-@pytest.mark.parametrize("bad", [{"radius_m": -0.1}, {"brake_mps2": 0.0}, {"iterations": 0}])
+@pytest.mark.parametrize(
+    "bad",
+    [{"radius_m": -0.1}, {"brake_mps2": 0.0}, {"iterations": 0}, {"behind_m": -0.1},
+     {"radius_m": 0.05, "behind_m": 0.1}],
+)  # fmt: skip
 def test_a_bad_guard_config_is_refused(bad) -> None:
     with pytest.raises(ValueError):
         GuardConfig(**bad)
