@@ -317,13 +317,11 @@ def _run_into(spec: RunSpec, result: RunResult) -> None:
         v = metrics.get(name)
         setattr(result, name, float(v) if v is not None else math.nan)
     result.collisions = int(metrics["collisions"])
-    result.completed = bool(metrics["completed"]) and result.collisions == 0
+    result.completed = bool(metrics["completed"])
     result.safe = (result.collisions == 0 and metrics["final_mode"] == "landed"
                    and metrics["hard_touchdowns"] == 0)  # fmt: skip
     result.sim_time_s = float(metrics["sim_time_s"])
-    result.failure = metrics["failure"] or (
-        f"{result.collisions} collision(s)" if result.collisions else ""
-    )
+    result.failure = metrics["failure"] or ""
     result.wall_time_s = round(time.perf_counter() - wall0, 3)
 
 

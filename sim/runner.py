@@ -236,8 +236,13 @@ class Simulation:
         rec = self.record
         rec.sim_time_s = self.time_s
         rec.wall_time_s += time.perf_counter() - wall0
-        rec.completed = self.mission.finished and self.mission.failure is None
-        rec.failure = self.mission.failure
+        # a run that touched an obstacle did not complete, whatever the mission reported
+        # (the contract's exit code 3)
+        rec.completed = (self.mission.finished and self.mission.failure is None
+                         and rec.collisions == 0)  # fmt: skip
+        rec.failure = self.mission.failure or (
+            f"{rec.collisions} collision(s)" if rec.collisions else None
+        )
         if not self.mission.finished and rec.failure is None:
             rec.failure = f"mission not finished within {max_time_s:g} s (mode {self.mission.mode})"
         return rec

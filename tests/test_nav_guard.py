@@ -14,6 +14,7 @@ from maps.io import read_map, write_map
 from nav.guard import GuardConfig, ProximityGuard, ScanObstacles
 from nav.mission import Mission, MissionConfig, Mode, WaypointTask
 from nav.msgs import Setpoint, StateEstimate
+from sim.run_outputs import run_metrics
 from sim.scenario import build_simulation, load_config
 
 
@@ -172,13 +173,14 @@ def _room(path: Path) -> Path:
 
 @pytest.mark.parametrize("radius", [0.30, 0.0])
 def test_a_waypoint_into_a_wall_is_stopped_short_of_it(tmp_path: Path, radius: float) -> None:
-    """Waypoints are flown straight, unplanned: the last lies 0.1 m from the east wall
+    """Waypoints are flown straight, unplanned: the last lies 0.2 m from the east wall
     (x = 6 m), inside the body's 0.225 m. With the guard the vehicle stops clear of the wall;
-    without it (radius 0) it touches the wall, so the test can fail."""
+    without it (radius 0) it touches the wall, so the test can fail, and the run, whose
+    mission reached its waypoint and landed, is not completed."""
     map_file = read_map(_room(tmp_path / "room.yaml"))
     cfg = load_config(None, {"localization": "map", "seed": 2})
     cfg.guard = dataclasses.replace(cfg.guard, radius_m=radius)
-    task = WaypointTask(np.array([[5.9, 1.5, 1.0]]))
+    task = WaypointTask(np.array([[5.8, 1.5, 1.0]]))
     sim = build_simulation(map_file, (1.0, 1.5, 0.0), task, cfg)
     record = sim.run(25.0)
     truth_x = np.asarray(record.truth)[:, 0]
@@ -187,7 +189,9 @@ def test_a_waypoint_into_a_wall_is_stopped_short_of_it(tmp_path: Path, radius: f
         assert truth_x.max() < 6.0 - 0.225 and truth_x.max() > 6.0 - 0.36
         assert sim.mission.guard.engaged_ticks > 0 and len(sim.mission.guard.events) >= 1
     else:
-        assert record.collisions > 0
+        assert record.collisions > 0 and sim.mission.finished and sim.mission.failure is None
+        m = run_metrics(sim, record)  # metrics.json: the touch fails the run
+        assert not m["completed"] and m["failure"] == f"{record.collisions} collision(s)"
 
 
 def test_manual_sticks_into_a_wall_stop_the_hold_point_at_the_radius() -> None:

@@ -164,9 +164,8 @@ def execute(
     summary = {k: metrics.get(k) for k in ("completed", "ate_rmse_m", "collisions",
                                             "sim_time_s", "wall_time_s")}  # fmt: skip
     print(json.dumps(summary))
-    if not metrics["completed"] or metrics["collisions"]:
-        why = metrics["failure"] or f"{metrics['collisions']} collision(s)"
-        raise MissionError(f"{why} (outputs written to {args.out})")
+    if not metrics["completed"]:
+        raise MissionError(f"{metrics['failure']} (outputs written to {args.out})")
     return 0
 
 
