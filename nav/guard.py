@@ -228,22 +228,7 @@ def _guard(obs, rx, ry, px, py, ux, uy, radius, stop_radius, behind, iterations)
             break
         rx, ry = rx + worst * wx, ry + worst * wy
         nx, ny = wx, wy
-    run = math.inf
-    hx = hy = 0.0
-    s2 = stop_radius * stop_radius
-    if ux != 0.0 or uy != 0.0:
-        for i in range(obs.shape[0]):
-            dx, dy = obs[i, 0] - px, obs[i, 1] - py
-            along = dx * ux + dy * uy
-            if along <= 0.0:
-                continue
-            across = dx * uy - dy * ux
-            if across * across >= s2:
-                continue
-            free = along - math.sqrt(s2 - across * across)
-            if free < run:
-                d = math.sqrt(dx * dx + dy * dy)
-                run, hx, hy = free, dx / d, dy / d
+    run, hx, hy = _free_run(obs, px, py, ux, uy, stop_radius)
     return rx, ry, nx, ny, run, hx, hy
 
 
@@ -254,23 +239,41 @@ def _before_returns(obs, px, py, rx, ry, behind):  # noqa: ANN001, ANN202 (numba
     does; ``(px, py)`` when it starts that close)."""
     lx, ly = rx - px, ry - py
     length = math.hypot(lx, ly)
-    if length < 1e-9 or behind <= 0.0:
+    if length < 1e-9:
         return rx, ry
     wx, wy = lx / length, ly / length
-    b2 = behind * behind
-    first = math.inf
+    run, _, _ = _free_run(obs, px, py, wx, wy, behind)
+    if run >= length:
+        return rx, ry
+    run = max(run, 0.0)
+    return px + run * wx, py + run * wy
+
+
+@kernel
+def _free_run(obs, px, py, ux, uy, radius):  # noqa: ANN001, ANN202 (numba kernel)
+    """(run [m], hx, hy): how far the disc of ``radius`` at ``(px, py)`` moves along the unit
+    ``(ux, uy)`` before it touches a return of ``obs`` (m, 2) ahead of its centre (a return
+    at ``a`` along and ``l < radius`` across: ``a - sqrt(radius^2 - l^2)``, negative when it
+    already overlaps), and the unit direction from ``(px, py)`` to that return; (inf, 0, 0)
+    when none is ahead, the disc has no radius or there is no direction ((0, 0))."""
+    run = math.inf
+    hx = hy = 0.0
+    r2 = radius * radius
+    if ux == 0.0 and uy == 0.0:
+        return run, hx, hy
     for i in range(obs.shape[0]):
         dx, dy = obs[i, 0] - px, obs[i, 1] - py
-        across = dx * wy - dy * wx
-        if across * across >= b2:
+        along = dx * ux + dy * uy
+        if along <= 0.0:
             continue
-        entry = dx * wx + dy * wy - math.sqrt(b2 - across * across)
-        if entry < length and dx * wx + dy * wy > 0.0 and entry < first:
-            first = entry
-    if first == math.inf:
-        return rx, ry
-    first = max(first, 0.0)
-    return px + first * wx, py + first * wy
+        across = dx * uy - dy * ux
+        if across * across >= r2:
+            continue
+        free = along - math.sqrt(r2 - across * across)
+        if free < run:
+            d = math.sqrt(dx * dx + dy * dy)
+            run, hx, hy = free, dx / d, dy / d
+    return run, hx, hy
 
 
 class ProximityGuard:
