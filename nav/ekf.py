@@ -65,7 +65,7 @@ class EkfConfig:
     gate_probability: float = 0.997  # [-] chi-square acceptance probability per update
     max_consecutive_rejections: int = 10  # [-] more rejections in a row: sensor unhealthy
     inflate_after_rejections: int = 3  # [-] this many rejections in a row: fading memory (0: off)
-    inflation_factor: float = 4.0  # [-] P is multiplied by this at each further rejection
+    inflation_factor: float = 4.0  # [-] P along the refused measurement: x this per rejection
     max_inflation: float = 256.0  # [-] ... up to this in all per run of rejections (std x16)
     inflate_sensors: tuple[str, ...] = ("pose",)  # sensors trusted over a diverging prediction
     compass_timeout: float = 1.0  # [s] no usable compass reading for this long: unhealthy
@@ -621,8 +621,6 @@ class ErrorStateEkf:
         accepted = bool(nis <= threshold) or sensor == "rest"
         if accepted:
             self._x, self._P, _ = em.update(x, self._P, y, H, R, K)
-        elif record:
-            K = np.zeros((15, y.shape[0]))
         if record:
             if accepted:
                 c.accepted += 1
@@ -632,7 +630,8 @@ class ErrorStateEkf:
             else:
                 c.rejected += 1
                 c.consecutive += 1
-                self._fade(sensor, c.consecutive)
+                self._fade(sensor, c.consecutive, K, S)
+                K = np.zeros((15, y.shape[0]))
             c.last_nis = nis
             self.y, self.S, self.K, self.nis = y, S, K, nis
             self.last_update[sensor] = UpdateDiagnostics(
@@ -640,16 +639,24 @@ class ErrorStateEkf:
             )
         return accepted
 
-    def _fade(self, sensor: str, consecutive: int) -> None:
-        """Fading memory after a run of gate failures of a trusted absolute sensor.
+    def _fade(self, sensor: str, consecutive: int, K: np.ndarray, S: np.ndarray) -> None:
+        """Fading memory after a run of gate failures of a trusted absolute sensor, in the
+        directions the refused measurement observes.
 
         An unmodelled jump (an IMU bias step, a knock) makes the prediction diverge while its
         covariance stays small; the gate then rejects every scan-match pose and the filter
-        never recovers. From the ``inflate_after_rejections``-th rejection in a row on, ``P``
-        is multiplied by ``inflation_factor`` (the fading-memory filter, Fagin 1964 /
-        Sorenson & Sacks 1971: P' = alpha P keeps the correlations, so the accepted update
-        also corrects velocity and biases), until a measurement passes the gate again or the
-        run's total inflation reaches ``max_inflation``.
+        never recovers. From the ``inflate_after_rejections``-th rejection in a row on, the
+        part of ``P`` the refused update would have removed, ``K S K^T`` with the gain ``K``
+        (15, m) it would have used and its innovation covariance ``S`` (m, m), is multiplied
+        by ``inflation_factor`` (the fading-memory filter, Fagin 1964 / Sorenson & Sacks
+        1971, restricted to the measured subspace): ``P' = P + (alpha - 1) K S K^T``. Where
+        the measurement is sharp this is ``alpha P`` along it, correlations kept, so the
+        accepted update also corrects velocity and biases; where it is blind (a scan along
+        a rack aisle, whose consider directions ``K`` leaves alone) ``P`` is not touched.
+        Multiplying all of ``P`` took the unobserved std along a warehouse aisle from 0.27
+        to 1.08 m, past ``max_horizontal_std``, and the mission aborted (docs/ekf.md). The
+        inflation stops when a measurement passes the gate again or the run's total reaches
+        ``max_inflation``.
         """
         cfg = self.config
         n = cfg.inflate_after_rejections
@@ -660,7 +667,8 @@ class ErrorStateEkf:
         # the linearisation holds: a filter fed aliased poses then diverged by kilometres
         done = cfg.inflation_factor ** (consecutive - n)
         if done * cfg.inflation_factor <= cfg.max_inflation:
-            self._P = self._P * cfg.inflation_factor
+            D = K @ S @ K.T
+            self._P = self._P + (cfg.inflation_factor - 1.0) * 0.5 * (D + D.T)
 
     # ------------------------------------------------------------------ outputs
 

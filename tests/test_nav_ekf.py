@@ -580,3 +580,27 @@ def test_pose_update_leaves_a_degenerate_direction_alone(consider_std: float) ->
         assert ekf.covariance[0, 0] == pytest.approx(0.3**2, rel=1e-3)  # not learnt
     else:
         assert x[0] < -0.05  # the leak the consider update removes: 15 cm here
+
+
+def test_fading_memory_leaves_a_direction_the_refused_poses_do_not_see() -> None:
+    """Hovering in a rack aisle along x (x std 0.3 m, across 1 cm): scan matches see only y
+    (std 10 m along x) and say y is 0.1 m off, a jump the gate refuses. The fading memory
+    must open the gate across the aisle without touching x: multiplying all of P by 4 per
+    refusal took x past max_horizontal_std (1 m) and the filter reported itself unhealthy."""
+    config = EkfConfig()
+    ekf = ErrorStateEkf(config)
+    P = np.diag(np.r_[0.3**2, 0.01**2, 0.01**2, [0.01**2] * 3, [0.003**2] * 3, [1e-6] * 6])
+    ekf.initialize(0.0, np.zeros(3), np.zeros(3), np.array([0, 0, 0, 1.0]), P)
+    cov = np.diag([10.0**2, 0.01**2, 1e-4])
+    hover = ImuSample(0.0, np.zeros(3), np.array([0.0, 0.0, config.gravity]))
+    verdicts = []
+    for k in range(1, 11):
+        t = 0.025 * k
+        for j in range(5):
+            ekf.add_imu(replace(hover, stamp=t - 0.005 * (4 - j)))
+        verdicts.append(ekf.add_pose(PoseMeasurement(t, np.array([0.0, 0.1, 0.0]), cov)))
+        assert ekf.estimate().healthy, k
+        assert math.sqrt(ekf.covariance[0, 0]) < 0.31, k  # along the aisle: not inflated
+    first = verdicts.index(True)
+    assert 3 <= first <= 7 and not any(verdicts[:first]), verdicts  # refused, then let in
+    assert ekf.state[1] > 0.05  # across the aisle the estimate took the measurement
