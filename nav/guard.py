@@ -22,7 +22,8 @@ horizontal position and velocity and ``R`` the guard's radius:
 2. **Stoppable before the first return ahead.** Along the motion ``u = v / |v|``, the free run
    ``s`` is how far the disc of radius ``R_s`` (``stop_radius_m``, by default ``R``) centred
    at ``p`` moves before it touches a return (a return at ``a`` along and ``l < R_s``
-   across: ``s = a - sqrt(R_s^2 - l^2)``). When ``|v|^2 / (2 a_brake) > s``, the
+   across: ``s = a - sqrt(R_s^2 - l^2)``). When ``|v| t_r + |v|^2 / (2 a_brake) > s``
+   (``t_r`` the loop's response time, ``response_s``), the
    setpoint is drawn back to at most ``s`` ahead of ``p`` along ``u``, without feed-forward
    along ``u`` or toward that return: the position loop brakes.
 
@@ -65,6 +66,11 @@ class GuardConfig:
     # [m/s^2] the vehicle must be able to stop before the first return ahead at this (rule
     # 2); the reference itself brakes at 1 m/s^2 before its goals, 0.35 m or more from walls
     brake_mps2: float = 1.5
+    # [s] rule 2's response time: the vehicle flies on at its speed this long before the
+    # brake takes hold (the attitude loop turns the tilt back). Without it, at 1.07 m/s and
+    # accelerating 1 m from a wall, the vehicle was braked 0.30 m before the disc touched
+    # and went 0.41 m: it touched the wall (docs/planning.md, "Session 22")
+    response_s: float = 0.2
     # [m] rule 2's disc: a return beside the motion farther than this is passed, not braked
     # for. At 0.25 m (the body plus 2.5 cm) a whole warehouse explore (seed 0) grazed a rack
     # in the lurch after an 86 cm correction, which 0.30 m had braked for (docs/planning.md,
@@ -86,8 +92,9 @@ class GuardConfig:
                              "behind_m must not be negative")  # fmt: skip
         if 0.0 < self.radius_m < self.behind_m:  # rule 1 must push out what rule 0 moved
             raise ValueError("behind_m must not exceed radius_m")
-        if self.brake_mps2 <= 0.0 or self.iterations < 1:
-            raise ValueError("brake_mps2 must be positive and iterations at least 1")
+        if self.brake_mps2 <= 0.0 or self.iterations < 1 or self.response_s < 0.0:
+            raise ValueError("brake_mps2 must be positive, response_s not negative and "
+                             "iterations at least 1")  # fmt: skip
 
 
 class ScanObstacles:
@@ -312,7 +319,8 @@ class ProximityGuard:
         pos, vel, acc = sp.position, sp.velocity, sp.acceleration
         p, v = est.position, est.velocity
         speed = math.hypot(v[0], v[1])
-        stop = speed * speed / (2.0 * cfg.brake_mps2)  # [m] the stop at brake_mps2
+        # [m] the run before the brake takes hold, then the stop at brake_mps2
+        stop = speed * cfg.response_s + speed * speed / (2.0 * cfg.brake_mps2)
         qx, qy, nearest = obstacles.near()
         clear_sp = nearest - math.hypot(pos[0] - qx, pos[1] - qy)  # [m] to every return
         clear_p = nearest - math.hypot(p[0] - qx, p[1] - qy)

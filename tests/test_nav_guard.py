@@ -63,11 +63,12 @@ def test_a_vehicle_that_cannot_stop_before_the_first_return_ahead_is_braked() ->
     guard = ProximityGuard(cfg)
     wall = _wall(1.0)  # 1.0 m ahead: the disc's free run is 0.7 m
     sp = _setpoint((0.5, 0.0), v=(1.0, 0.2), a=(0.5, 0.0))
-    # at 1.2 m/s the stop takes 0.48 m at 1.5 m/s^2: it fits, nothing changes
-    assert guard.apply(sp, _estimate(v=(1.2, 0.0)), _returns(wall)) is sp
-    # at 1.5 m/s it takes 0.75 m: the setpoint is drawn back to the free run, 0.7 m ahead
+    # at 1.0 m/s the stop takes 0.2 m of response (0.2 s) and 0.33 m at 1.5 m/s^2: it fits,
+    # nothing changes
+    assert guard.apply(sp, _estimate(v=(1.0, 0.0)), _returns(wall)) is sp
+    # at 1.2 m/s it takes 0.24 + 0.48 m: the setpoint is drawn back to the free run, 0.7 m ahead
     # of the vehicle at most (it is 0.5 m ahead: it stays), without feed-forward along it
-    out = guard.apply(sp, _estimate(v=(1.5, 0.0)), _returns(wall))
+    out = guard.apply(sp, _estimate(v=(1.2, 0.0)), _returns(wall))
     np.testing.assert_allclose(out.position, sp.position)
     np.testing.assert_allclose(out.velocity, [0.0, 0.2, 0.0], atol=1e-12)
     np.testing.assert_allclose(out.acceleration, [0.0, 0.0, 0.0], atol=1e-12)
@@ -83,7 +84,7 @@ def test_a_vehicle_that_cannot_stop_before_the_first_return_ahead_is_braked() ->
 
 def test_braking_drops_the_feed_forward_toward_the_return_that_stops_the_vehicle() -> None:
     # a post 0.6 m ahead and 0.2 m aside at 1.2 m/s: the free run is 0.6 - sqrt(0.3^2 -
-    # 0.2^2) = 0.38 m, the stop 0.48 m. The feed-forward loses what points along the motion
+    # 0.2^2) = 0.38 m, the stop 0.72 m. The feed-forward loses what points along the motion
     # and toward the post (office seed 21: the path's feed-forward across the motion, kept,
     # pushed the braked vehicle into a block's corner)
     post = np.array([[0.6, 0.2]])
@@ -192,6 +193,26 @@ def test_a_waypoint_into_a_wall_is_stopped_short_of_it(tmp_path: Path, radius: f
         assert record.collisions > 0 and sim.mission.finished and sim.mission.failure is None
         m = run_metrics(sim, record)  # metrics.json: the touch fails the run
         assert not m["completed"] and m["failure"] == f"{record.collisions} collision(s)"
+
+
+@pytest.mark.parametrize("start_x", [5.0, 5.2])
+def test_a_vehicle_still_accelerating_toward_a_wall_stops_clear_of_it(
+    tmp_path: Path, start_x: float
+) -> None:
+    """A waypoint 0.05 m from the east wall (x = 6 m), 0.8-1 m ahead: the reference
+    accelerates at 1 m/s^2 and the vehicle, catching up, reaches 1.07 m/s. Rule 2 must
+    brake early enough for the loop's response: with the kinematic stop alone
+    (response_s 0) it braked 0.30 m before the disc touched, flew 0.41 m and hit the wall
+    from 5.0 m and from 5.2 m."""
+    map_file = read_map(_room(tmp_path / "room.yaml"))
+    cfg = load_config(None, {"localization": "map", "seed": 2})
+    task = WaypointTask(np.array([[5.95, 1.5, 1.0]]))
+    sim = build_simulation(map_file, (start_x, 1.5, 0.0), task, cfg)
+    record = sim.run(10.0)
+    truth_x = np.asarray(record.truth)[:, 0]
+    assert record.collisions == 0
+    assert truth_x.max() < 6.0 - 0.24  # the body (0.225 m) and a margin short of the face
+    assert len(sim.mission.guard.events) >= 1
 
 
 def test_manual_sticks_into_a_wall_stop_the_hold_point_at_the_radius() -> None:
