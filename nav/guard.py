@@ -22,10 +22,11 @@ horizontal position and velocity and ``R`` the guard's radius:
 2. **Stoppable before the first return ahead.** Along the motion ``u = v / |v|``, the free run
    ``s`` is how far the disc of radius ``R_s`` (``stop_radius_m``, by default ``R``) centred
    at ``p`` moves before it touches a return (a return at ``a`` along and ``l < R_s``
-   across: ``s = a - sqrt(R_s^2 - l^2)``). When ``|v| t_r + |v|^2 / (2 a_brake) > s``
-   (``t_r`` the loop's response time, ``response_s``), the
-   setpoint is drawn back to at most ``s`` ahead of ``p`` along ``u``, without feed-forward
-   along ``u`` or toward that return: the position loop brakes.
+   across: ``s = a - sqrt(R_s^2 - l^2)``). When ``w t_r + |v|^2 / (2 a_brake) > s``, with
+   ``t_r`` the loop's response time (``response_s``) and ``w`` the setpoint's feed-forward
+   velocity along ``u`` (none when negative: a reference turning away has begun the brake),
+   the setpoint is drawn back to at most ``s`` ahead of ``p`` along ``u``, without
+   feed-forward along ``u`` or toward that return: the position loop brakes.
 
 A path planned on a right map keeps its setpoints farther from walls than ``R`` and stops
 before them at the reference's own deceleration, so neither rule fires in normal flight; a
@@ -66,10 +67,11 @@ class GuardConfig:
     # [m/s^2] the vehicle must be able to stop before the first return ahead at this (rule
     # 2); the reference itself brakes at 1 m/s^2 before its goals, 0.35 m or more from walls
     brake_mps2: float = 1.5
-    # [s] rule 2's response time: the vehicle flies on at its speed this long before the
-    # brake takes hold (the attitude loop turns the tilt back). Without it, at 1.07 m/s and
-    # accelerating 1 m from a wall, the vehicle was braked 0.30 m before the disc touched
-    # and went 0.41 m: it touched the wall (docs/planning.md, "Session 22")
+    # [s] rule 2's response time: the vehicle follows a reference still running toward the
+    # return this long before the brake takes hold (the attitude loop turns the tilt back).
+    # Without it, at 1.07 m/s and accelerating 1 m from a wall, the vehicle was braked 0.30 m
+    # before the disc touched and went 0.41 m: it touched the wall (docs/planning.md,
+    # "Session 22")
     response_s: float = 0.2
     # [m] rule 2's disc: a return beside the motion farther than this is passed, not braked
     # for. At 0.25 m (the body plus 2.5 cm) a whole warehouse explore (seed 0) grazed a rack
@@ -319,8 +321,11 @@ class ProximityGuard:
         pos, vel, acc = sp.position, sp.velocity, sp.acceleration
         p, v = est.position, est.velocity
         speed = math.hypot(v[0], v[1])
-        # [m] the run before the brake takes hold, then the stop at brake_mps2
-        stop = speed * cfg.response_s + speed * speed / (2.0 * cfg.brake_mps2)
+        ux, uy = (float(v[0]) / speed, float(v[1]) / speed) if speed > 1e-3 else (0.0, 0.0)
+        # [m] the run before the brake takes hold, as far as the reference itself still runs
+        # along the motion (one turning away has begun the brake), then the stop at brake_mps2
+        lead = max(float(vel[0]) * ux + float(vel[1]) * uy, 0.0)  # [m/s]
+        stop = lead * cfg.response_s + speed * speed / (2.0 * cfg.brake_mps2)
         qx, qy, nearest = obstacles.near()
         clear_sp = nearest - math.hypot(pos[0] - qx, pos[1] - qy)  # [m] to every return
         clear_p = nearest - math.hypot(p[0] - qx, p[1] - qy)
@@ -331,7 +336,6 @@ class ProximityGuard:
             and clear_p >= cfg.behind_m
         ):
             return sp  # no return near enough for any rule
-        ux, uy = (float(v[0]) / speed, float(v[1]) / speed) if speed > 1e-3 else (0.0, 0.0)
         cx, cy, c, s = obstacles.transform  # the kernel works in the returns' own frame
         frx, fry = obstacles.to_frame(float(pos[0]), float(pos[1]))
         fpx, fpy = obstacles.to_frame(float(p[0]), float(p[1]))

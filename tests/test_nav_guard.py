@@ -63,12 +63,16 @@ def test_a_vehicle_that_cannot_stop_before_the_first_return_ahead_is_braked() ->
     guard = ProximityGuard(cfg)
     wall = _wall(1.0)  # 1.0 m ahead: the disc's free run is 0.7 m
     sp = _setpoint((0.5, 0.0), v=(1.0, 0.2), a=(0.5, 0.0))
-    # at 1.0 m/s the stop takes 0.2 m of response (0.2 s) and 0.33 m at 1.5 m/s^2: it fits,
-    # nothing changes
-    assert guard.apply(sp, _estimate(v=(1.0, 0.0)), _returns(wall)) is sp
-    # at 1.2 m/s it takes 0.24 + 0.48 m: the setpoint is drawn back to the free run, 0.7 m ahead
-    # of the vehicle at most (it is 0.5 m ahead: it stays), without feed-forward along it
-    out = guard.apply(sp, _estimate(v=(1.2, 0.0)), _returns(wall))
+    # at 1.2 m/s the stop takes 0.2 m of response (0.2 s of the reference's 1 m/s along the
+    # motion) and 0.48 m at 1.5 m/s^2: 0.68 m fits, nothing changes
+    assert guard.apply(sp, _estimate(v=(1.2, 0.0)), _returns(wall)) is sp
+    # a reference turning away (nothing along the motion) has begun the brake: at 1.3 m/s
+    # the stop is 0.56 m and fits; still running on at 1 m/s, it is 0.76 m and does not
+    turning = _setpoint((0.5, 0.0), v=(0.0, 1.0))
+    assert guard.apply(turning, _estimate(v=(1.3, 0.0)), _returns(wall)) is turning
+    # the setpoint is then drawn back to the free run, 0.7 m ahead of the vehicle at most
+    # (it is 0.5 m ahead: it stays), without feed-forward along the motion
+    out = guard.apply(sp, _estimate(v=(1.3, 0.0)), _returns(wall))
     np.testing.assert_allclose(out.position, sp.position)
     np.testing.assert_allclose(out.velocity, [0.0, 0.2, 0.0], atol=1e-12)
     np.testing.assert_allclose(out.acceleration, [0.0, 0.0, 0.0], atol=1e-12)
@@ -84,7 +88,7 @@ def test_a_vehicle_that_cannot_stop_before_the_first_return_ahead_is_braked() ->
 
 def test_braking_drops_the_feed_forward_toward_the_return_that_stops_the_vehicle() -> None:
     # a post 0.6 m ahead and 0.2 m aside at 1.2 m/s: the free run is 0.6 - sqrt(0.3^2 -
-    # 0.2^2) = 0.38 m, the stop 0.72 m. The feed-forward loses what points along the motion
+    # 0.2^2) = 0.38 m, the stop 0.64 m. The feed-forward loses what points along the motion
     # and toward the post (office seed 21: the path's feed-forward across the motion, kept,
     # pushed the braked vehicle into a block's corner)
     post = np.array([[0.6, 0.2]])
@@ -156,7 +160,7 @@ def test_returns_move_with_the_filters_corrections_and_expire() -> None:
 @pytest.mark.parametrize(
     "bad",
     [{"radius_m": -0.1}, {"brake_mps2": 0.0}, {"iterations": 0}, {"behind_m": -0.1},
-     {"radius_m": 0.05, "behind_m": 0.1}],
+     {"radius_m": 0.05, "behind_m": 0.1}, {"response_s": -0.1}],
 )  # fmt: skip
 def test_a_bad_guard_config_is_refused(bad) -> None:
     with pytest.raises(ValueError):
