@@ -65,7 +65,7 @@ class EkfConfig:
     gate_probability: float = 0.997  # [-] chi-square acceptance probability per update
     max_consecutive_rejections: int = 10  # [-] more rejections in a row: sensor unhealthy
     inflate_after_rejections: int = 3  # [-] this many rejections in a row: fading memory (0: off)
-    inflation_factor: float = 4.0  # [-] P along the refused measurement: x this per rejection
+    inflation_factor: float = 4.0  # [-] P is multiplied by this at each further rejection
     max_inflation: float = 256.0  # [-] ... up to this in all per run of rejections (std x16)
     inflate_sensors: tuple[str, ...] = ("pose",)  # sensors trusted over a diverging prediction
     compass_timeout: float = 1.0  # [s] no usable compass reading for this long: unhealthy
@@ -192,12 +192,22 @@ class _Step:
     events: list[tuple[float, str, object]] = field(default_factory=list)
 
 
-def _consider_gain(K: np.ndarray, R: np.ndarray, consider_std: float) -> np.ndarray:
+def _weak_directions(R: np.ndarray, consider_std: float) -> np.ndarray:
+    """(2, k) the unit horizontal directions, as columns, in which the (3, 3) noise ``R`` of
+    a pose measurement has a std above ``consider_std`` [m] (k = 0, 1 or 2; none when
+    ``consider_std`` is 0): where a scan matched along a corridor or a rack aisle is blind."""
+    if consider_std <= 0.0:
+        return np.zeros((2, 0))
+    vals, vecs = np.linalg.eigh(R[:2, :2])
+    return vecs[:, vals > consider_std * consider_std]
+
+
+def _consider_gain(K: np.ndarray, weak: np.ndarray) -> np.ndarray:
     """The (15, 3) gain ``K`` of a pose update with its position (dp) and velocity (dv) rows
-    cleared along each horizontal unit direction ``d`` in which the (3, 3) measurement noise
-    ``R`` has a std above ``consider_std`` [m]: ``K_p <- (I - d d^T) K_p``, the same for K_v
-    (a Schmidt "consider" update; the Joseph form of :func:`nav.ekf_models.update` keeps P
-    consistent with any gain).
+    cleared along each horizontal unit direction ``d`` of ``weak`` (2, k) (see
+    :func:`_weak_directions`): ``K_p <- (I - d d^T) K_p``, the same for K_v (a Schmidt
+    "consider" update; the Joseph form of :func:`nav.ekf_models.update` keeps P consistent
+    with any gain).
 
     Measured cause: along a rack aisle the scan leaves the position along the aisle to the
     prior (std capped at 10 m), but the direction it reports is 1 deg off the aisle, from
@@ -207,8 +217,6 @@ def _consider_gain(K: np.ndarray, R: np.ndarray, consider_std: float) -> np.ndar
     2-4 cm per scan with its velocity right to 2 cm/s (warehouse seed 3 at 346-352 s). With
     it, 4 whole warehouse explores: slam_ate_rmse_m 34.5 / 11.9 / 19.6 / 13.2 cm against
     37.4 / 24.2 / 15.7 / 13.6 (docs/ekf.md)."""
-    vals, vecs = np.linalg.eigh(R[:2, :2])
-    weak = vecs[:, vals > consider_std * consider_std]
     if weak.shape[1] == 0:
         return K
     keep = np.eye(2) - weak @ weak.T
@@ -216,6 +224,20 @@ def _consider_gain(K: np.ndarray, R: np.ndarray, consider_std: float) -> np.ndar
     K[0:2] = keep @ K[0:2]
     K[3:5] = keep @ K[3:5]
     return K
+
+
+def _inflated(P: np.ndarray, alpha: float, weak: np.ndarray) -> np.ndarray:
+    """(15, 15) ``P`` inflated by ``alpha`` except its position and velocity along the
+    horizontal unit directions of ``weak`` (2, k): ``T P T^T`` with ``T = sqrt(alpha) I``
+    but ``I`` on those directions, so correlations scale with their states' stds."""
+    if weak.shape[1] == 0:
+        return P * alpha
+    s = math.sqrt(alpha)
+    block = s * np.eye(2) + (1.0 - s) * (weak @ weak.T)
+    T = np.eye(15) * s
+    T[0:2, 0:2] = block
+    T[3:5, 3:5] = block
+    return T @ P @ T.T
 
 
 class ErrorStateEkf:
@@ -613,8 +635,8 @@ class ErrorStateEkf:
                     c.skip(stamp, usable=False)
                 return False
         S, K, nis = em.innovation(self._P, y, H, R)
-        if sensor == "pose" and cfg.pose_consider_std > 0:
-            K = _consider_gain(K, R, cfg.pose_consider_std)
+        weak = _weak_directions(R, cfg.pose_consider_std if sensor == "pose" else 0.0)
+        K = _consider_gain(K, weak)
         threshold = self._thresholds[y.shape[0]]
         # resting on the floor is known, not measured: never gated (after a touchdown the
         # prediction may be far off, and the gate would then refuse the one fix there is)
@@ -630,7 +652,7 @@ class ErrorStateEkf:
             else:
                 c.rejected += 1
                 c.consecutive += 1
-                self._fade(sensor, c.consecutive, K, S)
+                self._fade(sensor, c.consecutive, weak)
                 K = np.zeros((15, y.shape[0]))
             c.last_nis = nis
             self.y, self.S, self.K, self.nis = y, S, K, nis
@@ -639,24 +661,21 @@ class ErrorStateEkf:
             )
         return accepted
 
-    def _fade(self, sensor: str, consecutive: int, K: np.ndarray, S: np.ndarray) -> None:
-        """Fading memory after a run of gate failures of a trusted absolute sensor, in the
-        directions the refused measurement observes.
+    def _fade(self, sensor: str, consecutive: int, weak: np.ndarray) -> None:
+        """Fading memory after a run of gate failures of a trusted absolute sensor, except
+        where the refused measurement is blind.
 
         An unmodelled jump (an IMU bias step, a knock) makes the prediction diverge while its
         covariance stays small; the gate then rejects every scan-match pose and the filter
-        never recovers. From the ``inflate_after_rejections``-th rejection in a row on, the
-        part of ``P`` the refused update would have removed, ``K S K^T`` with the gain ``K``
-        (15, m) it would have used and its innovation covariance ``S`` (m, m), is multiplied
-        by ``inflation_factor`` (the fading-memory filter, Fagin 1964 / Sorenson & Sacks
-        1971, restricted to the measured subspace): ``P' = P + (alpha - 1) K S K^T``. Where
-        the measurement is sharp this is ``alpha P`` along it, correlations kept, so the
-        accepted update also corrects velocity and biases; where it is blind (a scan along
-        a rack aisle, whose consider directions ``K`` leaves alone) ``P`` is not touched.
-        Multiplying all of ``P`` took the unobserved std along a warehouse aisle from 0.27
-        to 1.08 m, past ``max_horizontal_std``, and the mission aborted (docs/ekf.md). The
-        inflation stops when a measurement passes the gate again or the run's total reaches
-        ``max_inflation``.
+        never recovers. From the ``inflate_after_rejections``-th rejection in a row on, ``P``
+        is multiplied by ``inflation_factor`` (the fading-memory filter, Fagin 1964 /
+        Sorenson & Sacks 1971: P' = alpha P keeps the correlations, so the accepted update
+        also corrects velocity and biases), until a measurement passes the gate again or the
+        run's total inflation reaches ``max_inflation``. The position and velocity along the
+        measurement's ``weak`` (2, k) directions (a scan along a rack aisle) are left as they
+        are (:func:`_inflated`): nothing the refused scans say is about them, and multiplying
+        them took the std along a warehouse hall from 0.27 to 1.08 m, past
+        ``max_horizontal_std``, and the mission aborted (docs/ekf.md).
         """
         cfg = self.config
         n = cfg.inflate_after_rejections
@@ -667,8 +686,7 @@ class ErrorStateEkf:
         # the linearisation holds: a filter fed aliased poses then diverged by kilometres
         done = cfg.inflation_factor ** (consecutive - n)
         if done * cfg.inflation_factor <= cfg.max_inflation:
-            D = K @ S @ K.T
-            self._P = self._P + (cfg.inflation_factor - 1.0) * 0.5 * (D + D.T)
+            self._P = _inflated(self._P, cfg.inflation_factor, weak)
 
     # ------------------------------------------------------------------ outputs
 
