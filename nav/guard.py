@@ -32,13 +32,13 @@ A path planned on a right map keeps its setpoints farther from walls than ``R`` 
 before them at the reference's own deceleration, so rules 0 and 1 do not fire in normal
 flight, and rule 2 only briefly (17 of 20 whole office explores, a median 0.65 s per run;
 the episodes traced were the vehicle overshooting the reference toward a wall past a corner
-of the path); a setpoint that passes every rule is returned unchanged (the same object). Rule 2 looks only along
-the motion: a disc grown with the closing speed toward every return, tried first, drew the
-reference back as the vehicle turned past a corner, and the transient swung it into the
-opposite wall of a 0.75 m slot (docs/planning.md, "Session 17"). And when it brakes, the
-feed-forward toward the return that stops it goes too: braked beside a block's corner 0.29 m
-aside, the vehicle was pushed into it by the path's feed-forward across the motion (office
-seed 21, docs/planning.md, "Session 18").
+of the path); a setpoint that passes every rule is returned unchanged (the same object).
+Rule 2 looks only along the motion: a disc grown with the closing speed toward every return,
+tried first, drew the reference back as the vehicle turned past a corner, and the transient
+swung it into the opposite wall of a 0.75 m slot (docs/planning.md, "Session 17"). And when
+it brakes, the feed-forward toward the return that stops it goes too: braked beside a
+block's corner 0.29 m aside, the vehicle was pushed into it by the path's feed-forward
+across the motion (office seed 21, docs/planning.md, "Session 18").
 
 The guard is a last line, not a planner: it sees the laser's plane only, and behind the
 scanner's field of view only what ``memory_s`` of earlier scans saw.
