@@ -192,12 +192,15 @@ class _Step:
     events: list[tuple[float, str, object]] = field(default_factory=list)
 
 
+_NO_DIRECTIONS = np.zeros((2, 0))  # (2, 0): a measurement blind to no horizontal direction
+
+
 def _weak_directions(R: np.ndarray, consider_std: float) -> np.ndarray:
     """(2, k) the unit horizontal directions, as columns, in which the (3, 3) noise ``R`` of
     a pose measurement has a std above ``consider_std`` [m] (k = 0, 1 or 2; none when
     ``consider_std`` is 0): where a scan matched along a corridor or a rack aisle is blind."""
     if consider_std <= 0.0:
-        return np.zeros((2, 0))
+        return _NO_DIRECTIONS
     vals, vecs = np.linalg.eigh(R[:2, :2])
     return vecs[:, vals > consider_std * consider_std]
 
@@ -635,8 +638,10 @@ class ErrorStateEkf:
                     c.skip(stamp, usable=False)
                 return False
         S, K, nis = em.innovation(self._P, y, H, R)
-        weak = _weak_directions(R, cfg.pose_consider_std if sensor == "pose" else 0.0)
-        K = _consider_gain(K, weak)
+        weak = _NO_DIRECTIONS  # only a scan match is blind along a direction
+        if sensor == "pose":
+            weak = _weak_directions(R, cfg.pose_consider_std)
+            K = _consider_gain(K, weak)
         threshold = self._thresholds[y.shape[0]]
         # resting on the floor is known, not measured: never gated (after a touchdown the
         # prediction may be far off, and the gate would then refuse the one fix there is)

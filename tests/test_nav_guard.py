@@ -176,19 +176,28 @@ def _room(path: Path) -> Path:
     return path
 
 
+def _fly_to_wall(tmp_path: Path, start_x: float, goal_x: float, duration_s: float,
+                 radius_m: float | None = None):  # fmt: skip
+    """A waypoint flight along y = 1.5 m of :func:`_room` from ``start_x`` to ``goal_x`` [m]
+    at 1 m, on the known map (seed 2), for ``duration_s`` [s] (``radius_m``: the guard's,
+    None for the default). Returns (simulation, record, (n,) true x [m])."""
+    map_file = read_map(_room(tmp_path / "room.yaml"))
+    cfg = load_config(None, {"localization": "map", "seed": 2})
+    if radius_m is not None:
+        cfg.guard = dataclasses.replace(cfg.guard, radius_m=radius_m)
+    task = WaypointTask(np.array([[goal_x, 1.5, 1.0]]))
+    sim = build_simulation(map_file, (start_x, 1.5, 0.0), task, cfg)
+    record = sim.run(duration_s)
+    return sim, record, np.asarray(record.truth)[:, 0]
+
+
 @pytest.mark.parametrize("radius", [0.30, 0.0])
 def test_a_waypoint_into_a_wall_is_stopped_short_of_it(tmp_path: Path, radius: float) -> None:
     """Waypoints are flown straight, unplanned: the last lies 0.2 m from the east wall
     (x = 6 m), inside the body's 0.225 m. With the guard the vehicle stops clear of the wall;
     without it (radius 0) it touches the wall, so the test can fail, and the run, whose
     mission reached its waypoint and landed, is not completed."""
-    map_file = read_map(_room(tmp_path / "room.yaml"))
-    cfg = load_config(None, {"localization": "map", "seed": 2})
-    cfg.guard = dataclasses.replace(cfg.guard, radius_m=radius)
-    task = WaypointTask(np.array([[5.8, 1.5, 1.0]]))
-    sim = build_simulation(map_file, (1.0, 1.5, 0.0), task, cfg)
-    record = sim.run(25.0)
-    truth_x = np.asarray(record.truth)[:, 0]
+    sim, record, truth_x = _fly_to_wall(tmp_path, 1.0, 5.8, 25.0, radius_m=radius)
     if radius > 0.0:
         assert record.collisions == 0 and record.completed, record.failure
         assert truth_x.max() < 6.0 - 0.225 and truth_x.max() > 6.0 - 0.36
@@ -208,12 +217,7 @@ def test_a_vehicle_still_accelerating_toward_a_wall_stops_clear_of_it(
     brake early enough for the loop's response: with the kinematic stop alone
     (response_s 0) it braked 0.30 m before the disc touched, flew 0.41 m and hit the wall
     from 5.0 m and from 5.2 m."""
-    map_file = read_map(_room(tmp_path / "room.yaml"))
-    cfg = load_config(None, {"localization": "map", "seed": 2})
-    task = WaypointTask(np.array([[5.95, 1.5, 1.0]]))
-    sim = build_simulation(map_file, (start_x, 1.5, 0.0), task, cfg)
-    record = sim.run(10.0)
-    truth_x = np.asarray(record.truth)[:, 0]
+    sim, record, truth_x = _fly_to_wall(tmp_path, start_x, 5.95, 10.0)
     assert record.collisions == 0
     assert truth_x.max() < 6.0 - 0.24  # the body (0.225 m) and a margin short of the face
     assert len(sim.mission.guard.events) >= 1
