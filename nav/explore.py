@@ -442,11 +442,14 @@ class FrontierExplorer:
         position_xy: np.ndarray,
         heading_xy: np.ndarray | None = None,
         current: Frontier | None = None,
+        skip: Frontier | None = None,
     ) -> Frontier | None:
         """The frontier to fly to next (its ``goal_xy`` is the target, its ``margin_m`` the
         safety margin to plan with), or None when no reachable, non-blacklisted frontier
         remains with ``margin_m`` nor with ``narrow_margin_m`` (exploration is complete).
-        ``heading_xy`` (2,): direction of travel; ``current``: the goal flown to so far."""
+        ``heading_xy`` (2,): direction of travel; ``current``: the goal flown to so far;
+        ``skip``: a goal not to choose (nor blacklist) this time, with the goals within half a
+        tile of it (the goal the vehicle is about to pass, when choosing the one after it)."""
         labels, keep, base = self._tiles(grid)  # once: the passes differ in their goals
         if not base:
             return None
@@ -456,10 +459,18 @@ class FrontierExplorer:
             passes.append((self.narrow_margin_m, self.narrow_min_gain_m2))
         for margin, min_gain in passes:
             frs = self._evaluate(grid, labels, keep, base, pos, margin, heading_xy, current)
+            if skip is not None and skip.goal_xy is not None:
+                frs = [f for f in frs if not self.is_near(f, skip.goal_xy)]
             goal = self._best_goal(frs, min_gain)
             if goal is not None:
                 return goal
         return None
+
+    def is_near(self, frontier: Frontier, goal_xy: np.ndarray) -> bool:
+        """True when ``frontier``'s goal lies within half a tile of ``goal_xy`` (2,) [m]: the
+        same goal, as the utility's hysteresis counts it."""
+        g = frontier.goal_xy
+        return g is not None and float(np.hypot(*(g - goal_xy))) <= 0.5 * self.max_frontier_m
 
     def _best_goal(self, frs: list[Frontier], min_gain_m2: float) -> Frontier | None:
         """The reachable frontier of ``frs`` seeing at least ``min_gain_m2`` [m^2] with the

@@ -302,6 +302,13 @@ class ExploreTask(_PlanningTask):
     goal's frontier has been seen on the way or the goal is reached. The direction of travel
     (along the current path, at the vehicle) goes to the explorer, whose utility strategy
     prefers frontiers ahead.
+
+    Approaching a goal, within ``pass_through_m`` along the path, the task chooses
+    the goal after it, as if the vehicle were there (:meth:`path_after_goal`); when the path
+    to it leaves the goal within ``pass_max_turn_rad`` of the way in, the vehicle flies
+    through the goal instead of stopping at it. Without this, a whole warehouse explore
+    stopped about once every 3 s, mostly at goals followed by one straight ahead
+    (docs/planning.md, "Session 23").
     """
 
     def __init__(self, explorer: FrontierExplorer, planning: PlanningConfig | None = None) -> None:
@@ -311,7 +318,24 @@ class ExploreTask(_PlanningTask):
         self.decisions = 0  # goals chosen (a replan to the same goal does not count)
         self.replans = 0  # paths planned
         self.max_attempts = 8  # frontiers tried per decision before giving up on the rest
+        self.pass_through_m = 1.5  # [m] choose the goal after this far before a goal (0: off)
+        self.pass_max_turn_rad = math.pi / 3.0  # [rad] sharper turns at a goal stop there
         self._path: np.ndarray | None = None  # (n, 2) last path given [m]
+        self._pass_asked: Frontier | None = None  # the goal the one after it was sought for
+        self._passed: list[np.ndarray] = []  # (2,) goals flown through without stopping [m]
+
+    def _nearest_segment(self, position_xy: np.ndarray) -> tuple[int, float]:
+        """(index k, fraction s in [0, 1]) of the point of the last path's segment k nearest
+        ``position_xy`` (2,) [m]; needs a path of at least two points."""
+        path = self._path
+        assert path is not None and len(path) >= 2
+        a, b = path[:-1], path[1:]
+        ab = b - a
+        ll = np.maximum((ab * ab).sum(axis=1), 1e-12)
+        s = np.clip(((position_xy - a) * ab).sum(axis=1) / ll, 0.0, 1.0)
+        d2 = ((a + s[:, None] * ab - position_xy) ** 2).sum(axis=1)
+        k = int(np.argmin(d2))
+        return k, float(s[k])
 
     def travel_direction(self, position_xy: np.ndarray) -> np.ndarray | None:
         """(2,) unit direction of the last path's segment nearest ``position_xy`` (2,) [m];
@@ -319,18 +343,67 @@ class ExploreTask(_PlanningTask):
         path = self._path
         if path is None or len(path) < 2:
             return None
-        a, b = path[:-1], path[1:]
-        ab = b - a
-        ll = np.maximum((ab * ab).sum(axis=1), 1e-12)
-        s = np.clip(((position_xy - a) * ab).sum(axis=1) / ll, 0.0, 1.0)
-        d2 = ((a + s[:, None] * ab - position_xy) ** 2).sum(axis=1)
-        k = int(np.argmin(d2))
-        if k == len(ab) - 1 and s[k] >= 1.0 - 1e-9:
+        k, s = self._nearest_segment(position_xy)
+        if k == len(path) - 2 and s >= 1.0 - 1e-9:
             return None
-        return ab[k] / math.sqrt(ll[k])
+        ab = path[k + 1] - path[k]
+        return ab / max(float(np.hypot(*ab)), 1e-6)
+
+    def path_after_goal(
+        self, position: np.ndarray, grid: OccupancyGrid | None
+    ) -> np.ndarray | None:
+        """(n, 3) the path on from the current goal (its first point) to the goal after it (z
+        nan), once the vehicle at ``position`` (3,) [m] is within ``pass_through_m`` of the
+        goal along the path, or None: not there yet, asked already for this goal, no goal
+        after it, no path to it, or a turn at the goal sharper than ``pass_max_turn_rad``
+        between the line from the vehicle to the goal and the way out (the path's first
+        point 0.5 m from the goal): the vehicle then stops at the goal and chooses again.
+        The goal after it is the explorer's choice from the current goal with the direction
+        of the way in, the current goal skipped; given a path, it becomes the goal."""
+        goal, path = self.goal, self._path
+        if grid is None or goal is None or path is None or len(path) < 2:
+            return None
+        end = path[-1]
+        if self.pass_through_m <= 0.0 or self._pass_asked is goal:
+            return None
+        if math.hypot(position[0] - end[0], position[1] - end[1]) > self.pass_through_m:
+            return None  # farther in a straight line (the fast path, at every tick)
+        k, frac = self._nearest_segment(position[:2])
+        seg = np.hypot(*(path[1:] - path[:-1]).T)
+        if (1.0 - frac) * seg[k] + seg[k + 1 :].sum() > self.pass_through_m:
+            return None  # farther along the path than that
+        self._pass_asked = goal
+        way_in = end - position[:2]
+        way_in = way_in / max(float(np.hypot(*way_in)), 1e-6)
+        after = self.explorer.next_goal(grid, end, way_in, skip=goal)
+        if after is None or after.goal_xy is None or self._was_passed(after):
+            return None
+        try:
+            on = self._plan(grid, end, np.asarray(after.goal_xy), after.margin_m)
+        except MissionError:
+            return None  # left to the decision at the goal, which blacklists it
+        out = on[np.hypot(*(on - end).T) > 0.5]  # the way out, past any kink at the goal
+        if len(out) == 0:
+            return None
+        d = out[0] - end
+        cos_turn = float(d @ way_in) / float(np.hypot(*d))
+        if cos_turn < math.cos(self.pass_max_turn_rad):
+            return None
+        self.decisions += 1
+        self.replans += 1
+        self._passed.append(np.asarray(goal.goal_xy, dtype=float).copy())
+        self.goal = after
+        self._path = np.vstack([position[:2], on]).astype(float)
+        return np.column_stack([on, np.full(len(on), math.nan)])
+
+    def _was_passed(self, goal: Frontier) -> bool:
+        """True when ``goal`` is one the vehicle flew through (within half a tile)."""
+        return any(self.explorer.is_near(goal, xy) for xy in self._passed)
 
     def next_path(self, position: np.ndarray, grid: OccupancyGrid | None) -> np.ndarray | None:
-        """A path to the next frontier, or None when exploration is complete."""
+        """A path to the next frontier, or None when exploration is complete. A goal the
+        vehicle flew through (:meth:`path_after_goal`) chosen again is blacklisted, as one
+        reached and still a frontier (``FrontierExplorer.reached_m``)."""
         if grid is None:
             return None
         heading = self.travel_direction(position[:2])
@@ -342,6 +415,11 @@ class ExploreTask(_PlanningTask):
             if goal is None:
                 self.goal = self._path = None
                 return None
+            if self._was_passed(goal):
+                # flown through and still the best: as a goal reached and still a frontier
+                self.explorer.blacklist(np.asarray(goal.goal_xy))
+                self._passed = [xy for xy in self._passed if not self.explorer.is_near(goal, xy)]
+                continue
             try:
                 path = self._plan(grid, position, np.asarray(goal.goal_xy), goal.margin_m)
             except MissionError:
@@ -536,6 +614,8 @@ class Mission:
                 return self._hold_setpoint(t)
         if self.mode == Mode.FLY and self._reference is not None and self._replan_due(t, grid):
             self._reference = None  # the path is blocked or the goal is stale: choose again
+        elif self.mode == Mode.FLY and self._reference is not None:
+            self._pass_through(t, est, grid)
         if self.mode in (Mode.TAKEOFF, Mode.FLY, Mode.RETURN_HOME) and (
             self._reference is None or self._reference.done(t)
         ):
@@ -560,6 +640,20 @@ class Mission:
         assert self._reference is not None
         remaining = self._reference.points  # conservative: the whole current path
         return bool(check(remaining, grid))
+
+    def _pass_through(self, t: float, est: StateEstimate, grid: OccupancyGrid | None) -> None:
+        """Fly on through the current goal when the task has the path after it (the task's
+        ``path_after_goal``, asked while the vehicle approaches the goal): from the estimate,
+        at its velocity, to the goal, then that path."""
+        after = getattr(self.task, "path_after_goal", None)
+        if after is None:
+            return
+        on = after(est.position, grid)
+        if on is None:
+            return
+        on = np.asarray(on, dtype=float).copy()
+        on[:, 2] = self._cruise_z
+        self._follow(t, est, np.vstack([est.position, on]), None)
 
     def _next(self, t: float, est: StateEstimate, grid: OccupancyGrid | None) -> None:
         """The current reference is done: move on to the next path or mode."""

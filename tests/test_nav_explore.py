@@ -342,3 +342,93 @@ def test_a_pocket_behind_a_narrow_passage_is_explored_last_with_the_narrow_margi
     assert task._check_margin() == pytest.approx(0.05)
     assert not task.path_blocked(path, grid)
     assert Planner(grid, 0.25, 0.2).path_is_blocked(path)
+
+
+def corridor_with_two_doors() -> OccupancyGrid:
+    """A known corridor x in [1, 19], y in [1.5, 3.5] m, closed west, unknown beyond its east
+    end; a door in the south wall at x = 7 and one in the north wall at x = 12.5, unknown
+    behind both."""
+    prob = np.full((cells(5), cells(21)), U, dtype=np.float32)
+    prob[cells(1.5) : cells(3.5), cells(1) : cells(19)] = 0.0
+    prob[cells(1.3) : cells(1.5), cells(0.8) : cells(19)] = 1.0
+    prob[cells(3.5) : cells(3.7), cells(0.8) : cells(19)] = 1.0
+    prob[cells(1.3) : cells(3.7), cells(0.8) : cells(1)] = 1.0
+    prob[cells(1.3) : cells(1.5), cells(6.6) : cells(7.4)] = 0.0  # south door
+    prob[cells(3.5) : cells(3.7), cells(12.1) : cells(12.9)] = 0.0  # north door
+    return OccupancyGrid(prob, RES)
+
+
+def test_approaching_a_goal_the_task_chooses_the_next_one_straight_ahead() -> None:
+    from sim.mission_run import explore_task
+
+    grid = corridor_with_two_doors()
+    task = explore_task()
+    path = task.next_path(np.array([2.0, 2.5, 1.0]), grid)
+    assert path is not None and abs(path[-1, 0] - 7.0) < 0.5  # the south door first
+    first = task.goal
+    assert task.path_after_goal(np.array([4.0, 2.3, 1.0]), grid) is None  # 3 m away: not yet
+    on = task.path_after_goal(np.array([6.0, 2.1, 1.0]), grid)  # 1 m before it
+    assert on is not None and task.goal is not first and task.decisions == 2
+    np.testing.assert_allclose(on[0, :2], path[-1, :2])  # on from the south door's goal
+    assert on[-1, 0] > 11.5  # on east along the corridor (the north door or the end)
+    assert np.isnan(on[:, 2]).all()
+    assert task.travel_direction(np.array([6.5, 2.05]))[0] > 0.9  # still eastward
+
+
+def test_a_goal_followed_by_a_turn_back_is_still_flown_to_and_asked_once() -> None:
+    from nav.mission import ExploreTask
+
+    grid = corridor_with_two_ends()
+    task = ExploreTask(FrontierExplorer(margin_m=0.15))
+    path = task.next_path(np.array([5.5, 1.5, 1.0]), grid)
+    assert path is not None and path[-1, 0] > 8.0  # the east end
+    goal = task.goal
+    # the goal after it is the west end, behind: the vehicle stops at the east end
+    near = np.array([path[-1, 0] - 1.0, 1.5, 1.0])
+    assert task.path_after_goal(near, grid) is None
+    assert task.goal is goal and task.decisions == 1
+    assert task.path_after_goal(near, grid) is None  # asked once per goal
+    task.pass_through_m = 0.0
+    task.next_path(np.array([5.5, 1.5, 1.0]), grid)
+    assert task.path_after_goal(near, grid) is None  # switched off
+
+
+def _fly_explore(task: object, grid: OccupancyGrid, until_s: float) -> list[tuple[float, float]]:
+    """Fly a mission of ``task`` on the fixed ``grid`` with an estimate that follows the
+    setpoints exactly (position, velocity, yaw); (x [m], speed [m/s]) at each 0.01 s tick
+    in FLY mode."""
+    from nav.mission import Mission, MissionConfig, Mode
+    from nav.msgs import StateEstimate
+
+    mission = Mission(task, MissionConfig(align_s=0.1))  # type: ignore[arg-type]
+    pos, vel, yaw = np.array([2.0, 2.5, 0.1]), np.zeros(3), 0.0
+    out: list[tuple[float, float]] = []
+    t = 0.0
+    while t < until_s and not mission.finished:
+        q = np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)])
+        est = StateEstimate(t, pos.copy(), vel.copy(), q, np.zeros(3))
+        o = mission.update(t, est, grid)
+        if o.armed:
+            pos, vel, yaw = o.setpoint.position, o.setpoint.velocity, o.setpoint.yaw
+        if o.mode == Mode.FLY:
+            out.append((float(pos[0]), float(np.hypot(*vel[:2]))))
+        t += 0.01
+    return out
+
+
+def test_the_mission_flies_through_a_goal_with_the_next_one_straight_ahead() -> None:
+    from sim.mission_run import explore_task
+
+    grid = corridor_with_two_doors()
+    through = _fly_explore(explore_task(), grid, 25.0)
+    stopping = explore_task()
+    stopping.pass_through_m = 0.0
+    stops = _fly_explore(stopping, grid, 25.0)
+    for flight in (through, stops):
+        assert max(x for x, _ in flight) > 11.5  # on to the north door
+    slowest = min(v for x, v in through if 4.0 < x < 10.0)
+    assert slowest > 0.2  # through the south door's goal, slowed by the corner there only
+    assert min(v for x, v in stops if 4.0 < x < 10.0) < 0.05  # at rest there
+    t_through = next(i for i, (x, _) in enumerate(through) if x > 11.0)
+    t_stops = next(i for i, (x, _) in enumerate(stops) if x > 11.0)
+    assert t_through < t_stops - 100  # at least a second earlier at x = 11
