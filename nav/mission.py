@@ -117,6 +117,7 @@ class WaypointTask:
 
 
 HOME_APPROACH_M = 0.6  # [m] the way home may end this far from home, then fly straight in
+LEVEL_SNAP_M = 0.05  # [m] a path starts at its altitude when the estimate is this close to it
 
 
 @dataclass(frozen=True)
@@ -767,6 +768,10 @@ class Mission:
         cfg = self.config
         head = [est.position] if via is None else [est.position, self._cruise_point(via)]
         path = np.vstack([*head, path[1:]]) if len(path) > 1 else path
+        if len(path) > 1 and abs(path[0, 2] - path[1, 2]) <= LEVEL_SNAP_M:
+            # at the path's altitude: the reference counts a segment that climbs by the
+            # estimate's millimetres as a climb, and stops at the corner after it to pivot
+            path[0, 2] = path[1, 2]
         yaw = _yaw_of(est.quaternion)
         v = est.velocity
         off = abs(wrap_angle(math.atan2(v[1], v[0]) - yaw))

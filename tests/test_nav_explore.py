@@ -395,8 +395,8 @@ def test_a_goal_followed_by_a_turn_back_is_still_flown_to_and_asked_once() -> No
 
 def _fly_explore(task: object, grid: OccupancyGrid, until_s: float) -> list[tuple[float, float]]:
     """Fly a mission of ``task`` on the fixed ``grid`` with an estimate that follows the
-    setpoints exactly (position, velocity, yaw); (x [m], speed [m/s]) at each 0.01 s tick
-    in FLY mode."""
+    setpoints (position, velocity, yaw), 3 mm high as an estimate's altitude may be;
+    (x [m], speed [m/s]) at each 0.01 s tick in FLY mode."""
     from nav.mission import Mission, MissionConfig, Mode
     from nav.msgs import StateEstimate
 
@@ -406,7 +406,7 @@ def _fly_explore(task: object, grid: OccupancyGrid, until_s: float) -> list[tupl
     t = 0.0
     while t < until_s and not mission.finished:
         q = np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)])
-        est = StateEstimate(t, pos.copy(), vel.copy(), q, np.zeros(3))
+        est = StateEstimate(t, pos + [0.0, 0.0, 0.003], vel.copy(), q, np.zeros(3))
         o = mission.update(t, est, grid)
         if o.armed:
             pos, vel, yaw = o.setpoint.position, o.setpoint.velocity, o.setpoint.yaw
@@ -427,8 +427,8 @@ def test_the_mission_flies_through_a_goal_with_the_next_one_straight_ahead() -> 
     for flight in (through, stops):
         assert max(x for x, _ in flight) > 11.5  # on to the north door
     slowest = min(v for x, v in through if 4.0 < x < 10.0)
-    assert slowest > 0.2  # through the south door's goal, slowed by the corner there only
+    assert slowest > 0.1  # through the door's goal (0.15 m/s in its kink; 0 before the level snap)
     assert min(v for x, v in stops if 4.0 < x < 10.0) < 0.05  # at rest there
     t_through = next(i for i, (x, _) in enumerate(through) if x > 11.0)
     t_stops = next(i for i, (x, _) in enumerate(stops) if x > 11.0)
-    assert t_through < t_stops - 100  # at least a second earlier at x = 11
+    assert t_through < t_stops - 100  # at least a second earlier at x = 11 (1.5 s)
