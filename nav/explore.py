@@ -343,7 +343,7 @@ class FrontierExplorer:
                 eff = costs[i] + self._turn_cost(position_xy, gi, heading_xy)
                 util = float(gains[i]) * math.exp(-self.cost_weight_per_m * eff)
                 if current is not None and current.goal_xy is not None:
-                    if np.hypot(*(gi - current.goal_xy)) <= 0.5 * self.max_frontier_m:
+                    if self.same_goal(gi, current.goal_xy):
                         util *= self.keep_bonus
             out.append(
                 Frontier(fr.size_cells, fr.centroid_xy, gi, costs[i], gains[i], util, margin_m)
@@ -460,17 +460,16 @@ class FrontierExplorer:
         for margin, min_gain in passes:
             frs = self._evaluate(grid, labels, keep, base, pos, margin, heading_xy, current)
             if skip is not None and skip.goal_xy is not None:
-                frs = [f for f in frs if not self.is_near(f, skip.goal_xy)]
+                frs = [f for f in frs if not self.same_goal(f.goal_xy, skip.goal_xy)]
             goal = self._best_goal(frs, min_gain)
             if goal is not None:
                 return goal
         return None
 
-    def is_near(self, frontier: Frontier, goal_xy: np.ndarray) -> bool:
-        """True when ``frontier``'s goal lies within half a tile of ``goal_xy`` (2,) [m]: the
-        same goal, as the utility's hysteresis counts it."""
-        g = frontier.goal_xy
-        return g is not None and float(np.hypot(*(g - goal_xy))) <= 0.5 * self.max_frontier_m
+    def same_goal(self, a_xy: np.ndarray | None, b_xy: np.ndarray) -> bool:
+        """True when goal ``a_xy`` (2,) [m] (None: no goal) lies within half a tile of goal
+        ``b_xy`` (2,) [m]: the same goal, for the utility's hysteresis and the goal skipped."""
+        return a_xy is not None and float(np.hypot(*(a_xy - b_xy))) <= 0.5 * self.max_frontier_m
 
     def _best_goal(self, frs: list[Frontier], min_gain_m2: float) -> Frontier | None:
         """The reachable frontier of ``frs`` seeing at least ``min_gain_m2`` [m^2] with the

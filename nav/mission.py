@@ -399,7 +399,7 @@ class ExploreTask(_PlanningTask):
 
     def _was_passed(self, goal: Frontier) -> bool:
         """True when ``goal`` is one the vehicle flew through (within half a tile)."""
-        return any(self.explorer.is_near(goal, xy) for xy in self._passed)
+        return any(self.explorer.same_goal(goal.goal_xy, xy) for xy in self._passed)
 
     def next_path(self, position: np.ndarray, grid: OccupancyGrid | None) -> np.ndarray | None:
         """A path to the next frontier, or None when exploration is complete. A goal the
@@ -419,7 +419,8 @@ class ExploreTask(_PlanningTask):
             if self._was_passed(goal):
                 # flown through and still the best: as a goal reached and still a frontier
                 self.explorer.blacklist(np.asarray(goal.goal_xy))
-                self._passed = [xy for xy in self._passed if not self.explorer.is_near(goal, xy)]
+                gone = goal.goal_xy
+                self._passed = [xy for xy in self._passed if not self.explorer.same_goal(gone, xy)]
                 continue
             try:
                 path = self._plan(grid, position, np.asarray(goal.goal_xy), goal.margin_m)
@@ -652,9 +653,8 @@ class Mission:
         on = after(est.position, grid)
         if on is None:
             return
-        on = np.asarray(on, dtype=float).copy()
-        on[:, 2] = self._cruise_z
-        self._follow(t, est, np.vstack([est.position, on]), None)
+        # est.position stands for the start _follow replaces with the estimate; on[0] is the goal
+        self._follow(t, est, self._at_cruise(np.vstack([est.position, on])), None)
 
     def _next(self, t: float, est: StateEstimate, grid: OccupancyGrid | None) -> None:
         """The current reference is done: move on to the next path or mode."""
@@ -680,11 +680,7 @@ class Mission:
             else:
                 self._hover(t, est, self.config.hover_s)
             return
-        path = np.asarray(path, dtype=float)
-        if path.shape[1] == 2:
-            path = np.column_stack([path, np.full(len(path), self._cruise_z)])
-        path[np.isnan(path[:, 2]), 2] = self._cruise_z
-        self._follow(t, est, path, via)
+        self._follow(t, est, self._at_cruise(path), via)
 
     def _start_takeoff(self, t: float, est: StateEstimate) -> None:
         assert self.home is not None
@@ -853,6 +849,16 @@ class Mission:
     @property
     def _cruise_z(self) -> float:
         return self.config.cruise_z_m
+
+    def _at_cruise(self, path: np.ndarray) -> np.ndarray:
+        """(n, 3) a task's path (n, 2) or (n, 3) [m] with the cruise altitude where it has
+        none (z nan, or no z at all)."""
+        path = np.asarray(path, dtype=float)
+        if path.shape[1] == 2:
+            return np.column_stack([path, np.full(len(path), self._cruise_z)])
+        path = path.copy()
+        path[np.isnan(path[:, 2]), 2] = self._cruise_z
+        return path
 
     def _cruise_point(self, p: np.ndarray) -> np.ndarray:
         return np.array([p[0], p[1], self._cruise_z])
