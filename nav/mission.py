@@ -70,6 +70,10 @@ class MissionConfig:
     # 7 deg at 2 rad/s^2); further off, the line is flown at the current yaw and ends at rest
     braking_max_yaw_offset_rad: float = math.radians(7.0)
     max_yaw_rate_radps: float = 1.0  # [rad/s]
+    # [rad] across a blended corner the yaw may lead or lag the motion by this much, so the
+    # arc is flown at its acceleration limit rather than the yaw rate's (Reference): the
+    # laser's 240 deg still sees the way ahead (docs/planning.md, "Session 24")
+    max_yaw_lag_rad: float = math.radians(60.0)
     touchdown_height_m: float = 0.06  # [m] above the resting height: counts as landed
     return_home: bool = False  # fly back to the start when the task is exhausted
     low_battery_fraction: float = 0.25  # [-] remaining charge that triggers return home
@@ -152,6 +156,7 @@ class _PlanningTask:
         self.planning = planning or PlanningConfig()
         self._grid: OccupancyGrid | None = None  # the latest map planned or checked on
         self._planners: dict[float, Planner] = {}  # on ``_grid``, by margin [m]
+        self._home_margin = self.planning.margin_m  # [m] the last way home was planned with
 
     def _planner_for(self, grid: OccupancyGrid, margin_m: float | None = None) -> Planner:
         """A planner on ``grid`` with ``margin_m`` [m] (default: the planning margin), built
@@ -195,14 +200,36 @@ class _PlanningTask:
         at every update, and checking against it replanned, from rest, every second. A
         first vertex inside the check's blocked space (the plan escaped from there) does not
         count."""
+        return self._crosses_blocked(path, grid, self._check_margin(), home=False)
+
+    def home_path_blocked(self, path: np.ndarray, grid: OccupancyGrid | None) -> bool:
+        """:meth:`path_blocked` for the way home (n, 3) [m] of :meth:`plan_home`, checked
+        with ``check_margin_for`` the margin it was planned with; a last vertex (home) inside
+        the check's blocked space does not count either (the way home ends with a straight
+        leg into home when the map puts it in the margin of clutter).
+
+        Without it the way home was planned once and flown whatever the map showed later:
+        flying home with the estimate 0.53 m off, the map took the rack ends where the scans
+        now put them, 0.15 m from the path, and the vehicle touched one (whole warehouse
+        explore, nearest frontier, seed 1, docs/planning.md, "Session 24")."""
+        margin = self.planning.check_margin_for(self._home_margin)
+        return self._crosses_blocked(path, grid, margin, home=True)
+
+    def _crosses_blocked(
+        self, path: np.ndarray, grid: OccupancyGrid | None, margin_m: float, home: bool
+    ) -> bool:
+        """True when ``path`` (n, 3) [m] crosses the configuration space of ``grid`` with
+        ``margin_m`` [m] (the latest map from now on), its first vertex not counted when
+        inside it, nor its last one with ``home``."""
         if grid is None or len(path) < 2:
             return False
         self._use_map(grid)
-        cfg = self.planning
         xy = np.asarray(path, dtype=float)[:, :2]
-        cs, g = window_cspace(grid, xy, cfg.robot_radius_m, self._check_margin())
+        cs, g = window_cspace(grid, xy, self.planning.robot_radius_m, margin_m)
         if not cs.grid_point_free(float(g[0, 0]), float(g[0, 1])):
             g = g[1:]
+        if home and len(g) and not cs.grid_point_free(float(g[-1, 0]), float(g[-1, 1])):
+            g = g[:-1]
         return len(g) >= 2 and not cs.grid_path_is_free(g)
 
     def free_distance(self, start_xy: np.ndarray, end_xy: np.ndarray) -> float:
@@ -269,6 +296,7 @@ class _PlanningTask:
             except MissionError as exc:
                 reason = str(exc)
                 continue
+            self._home_margin = margin
             return np.vstack([path, home[:2]]) if approach else path
         raise MissionError(f"no path home: {reason}")
 
@@ -614,9 +642,13 @@ class Mission:
                 self._start_landing(t, est)
             else:
                 return self._hold_setpoint(t)
-        if self.mode == Mode.FLY and self._reference is not None and self._replan_due(t, grid):
-            self._reference = None  # the path is blocked or the goal is stale: choose again
-        elif self.mode == Mode.FLY and self._reference is not None:
+        flying = self.mode in (Mode.FLY, Mode.RETURN_HOME) and self._reference is not None
+        if flying and self._replan_due(t, grid):
+            if self.mode == Mode.FLY:
+                self._reference = None  # the path is blocked or the goal is stale: choose again
+            else:
+                self._go_home(t, est)  # the way home is blocked on the new map: plan it again
+        elif flying and self.mode == Mode.FLY:
             self._pass_through(t, est, grid)
         if self.mode in (Mode.TAKEOFF, Mode.FLY, Mode.RETURN_HOME) and (
             self._reference is None or self._reference.done(t)
@@ -634,8 +666,10 @@ class Mission:
         return self._reference.sample(t)
 
     def _replan_due(self, t: float, grid: OccupancyGrid | None) -> bool:
-        """At ``replan_interval_s``: ask the task whether the remaining path still holds."""
-        check = getattr(self.task, "path_blocked", None)
+        """At ``replan_interval_s``: ask the task whether the remaining path still holds (the
+        way home's check when flying home)."""
+        name = "home_path_blocked" if self.mode == Mode.RETURN_HOME else "path_blocked"
+        check = getattr(self.task, name, None)
         if check is None or t - self._last_replan_check < self.config.replan_interval_s:
             return False
         self._last_replan_check = t
@@ -780,6 +814,7 @@ class Mission:
             max_yaw_rate_radps=cfg.max_yaw_rate_radps,
             start_velocity=v,
             hold_first_yaw=via is not None and off > cfg.braking_max_yaw_offset_rad,
+            max_yaw_lag_rad=cfg.max_yaw_lag_rad,
         )
 
     def _hover(self, t: float, est: StateEstimate, duration_s: float) -> None:

@@ -20,7 +20,15 @@ corner cut within ``corner_deviation_m`` (the planner's safety margin must excee
 taut path's vertices sit on inflated obstacle corners) and ``T`` within half of each adjacent
 segment. The arc speed is ``c = min(v_max, sqrt(a_max R), yaw_rate_max R)``: the centripetal
 acceleration stays within ``a_max`` and the heading, which follows the tangent, turns at
-``c / R <= yaw_rate_max``. Corners sharper than ``max_blend_angle_rad``, corners next to a
+``c / R <= yaw_rate_max``. With ``max_yaw_lag_rad`` the yaw need not follow the tangent
+through an arc: the arc is flown at ``min(v_max, sqrt(a_max R))`` and the yaw turns from the
+old heading to the new one on a rest-to-rest yaw-rate trapezoid centred on the arc's
+midpoint, beginning on the line before it and ending on the line after it. The laser then
+looks up to the trapezoid's lead ahead of the motion before the arc and lags it as much
+after; a corner where that exceeds ``max_yaw_lag_rad``, or whose lines have not the time
+for the turn, keeps the tangent yaw. On a 90 deg corner cut by 5 cm (R = 0.12 m) the arc
+speed goes from 0.12 to 0.35 m/s and the yaw is at most 29 deg off the motion. Corners
+sharper than ``max_blend_angle_rad``, corners next to a
 climbing segment, and U-turns become stop + pivot. A replan in flight may ask for its first
 segment, the braking line along the current motion, to be flown at the current yaw and to
 end at rest (``hold_first_yaw``): the vehicle then brakes straight, whichever way it faces.
@@ -33,7 +41,8 @@ forward and the same backward, capped by each node's own limit (arc speed, 0 at 
 trapezoid, so speed, acceleration and yaw rate stay within their limits everywhere, the
 position is C1 (velocity continuous) and the velocity and acceleration returned are the exact
 derivatives of the position. Yaw points along the horizontal direction of travel (the laser
-looks where the vehicle goes); on purely vertical segments it is held.
+looks where the vehicle goes), but for the turns across arcs above; on purely vertical
+segments it is held.
 """
 
 from __future__ import annotations
@@ -170,6 +179,26 @@ class _Pivot:
         return self.position.copy(), z, z.copy(), self.yaw0 + self.sign * s, self.sign * v
 
 
+@dataclass(frozen=True)
+class _YawTurn:
+    """The yaw across an arc flown faster than the yaw rate lets the tangent turn: from the
+    line's heading before the arc to the one after it, over times the pieces' own yaw."""
+
+    start: float  # [s] from the reference's start
+    yaw0: float  # [rad] heading before the arc (unwrapped)
+    sign: float  # +1 counter-clockwise
+    profile: Trapezoid  # over the absolute yaw change [rad], rest to rest
+
+    @property
+    def end(self) -> float:
+        return self.start + self.profile.duration
+
+    def at(self, tau: float) -> tuple[float, float]:
+        """(yaw [rad], yaw rate [rad/s]) at ``tau`` [s] from the reference's start."""
+        s, v, _ = self.profile.at(tau - self.start)
+        return self.yaw0 + self.sign * s, self.sign * v
+
+
 # ---------------------------------------------------------------------------------------------
 class Reference:
     """A time-parametrised reference along a path.
@@ -212,6 +241,10 @@ class Reference:
         line along the current motion when the vehicle does not face it. The turn to the
         next heading is flown after the stop like any turn after a stop. Needs
         ``start_yaw_rad``.
+    max_yaw_lag_rad
+        Largest angle the yaw may lead or lag the direction of travel across an arc, so
+        that the arc is not slowed to ``yaw_rate_max R`` (module docstring). 0: the yaw
+        follows the tangent everywhere [rad].
     """
 
     def __init__(
@@ -229,6 +262,7 @@ class Reference:
         start_velocity: np.ndarray | None = None,
         max_flying_turn_rad: float = 2.0 * math.pi / 3.0,
         hold_first_yaw: bool = False,
+        max_yaw_lag_rad: float = 0.0,
     ) -> None:
         path = np.asarray(path, dtype=float)
         if path.ndim != 2 or path.shape[1] not in (2, 3) or path.shape[0] < 1:
@@ -263,12 +297,15 @@ class Reference:
             raise ValueError(f"start_velocity must be a finite (3,) vector, got {v0!r}")
         self.start_velocity = v0  # (3,) [m/s]
         self.hold_first_yaw = bool(hold_first_yaw)
+        self.max_yaw_lag_rad = max(float(max_yaw_lag_rad), 0.0)  # [rad]
         self._pieces: list[_Line | _Arc | _Pivot] = []
+        self._turns: list[_YawTurn] = []  # in time order, none overlapping
         self._build(start_yaw_rad)
         self._starts = [0.0]
         for p in self._pieces:
             self._starts.append(self._starts[-1] + p.duration)
         self.duration = self._starts[-1]  # [s] total duration
+        self._turn_starts = [q.start for q in self._turns]
         self._final = self._end_state(start_yaw_rad)
 
     # ------------------------------------------------------------------ construction
@@ -295,6 +332,7 @@ class Reference:
         node_kind: list[str] = ["stop"] * m  # per vertex: stop | straight | arc
         node_vmax = np.zeros(m)
         arcs: dict[int, tuple[float, float, float]] = {}  # vertex -> (R, phi, sign)
+        fast: dict[int, float] = {}  # arc vertex -> its speed with the yaw turn apart [m/s]
         for i in range(2 if self.hold_first_yaw else 1, m - 1):  # a held line ends at rest
             d1, d2 = dirs[i - 1], dirs[i]
             cosphi = float(np.clip(d1 @ d2, -1.0, 1.0))
@@ -314,7 +352,44 @@ class Reference:
             arcs[i] = (radius, phi, sign)
             node_kind[i] = "arc"
             node_vmax[i] = min(vmax, math.sqrt(amax * radius), wmax * radius)
+            if self.max_yaw_lag_rad > 0.0 and min(vmax, math.sqrt(amax * radius)) > node_vmax[i]:
+                fast[i] = min(vmax, math.sqrt(amax * radius))
         line_len = np.maximum(seg_len - trim_start - trim_end, 0.0)
+        # arcs flown faster than the tangent's yaw rate, with their yaw turns apart, where
+        # those fit (each corner that does not goes back to the tangent yaw, and again)
+        while True:
+            speeds = node_vmax.copy()
+            speeds[list(fast)] = list(fast.values())
+            self._pieces = []
+            at_arc = self._lay(start_yaw, pts, dirs, line_len, heading, trim_start, trim_end,
+                               node_kind, speeds, arcs)  # fmt: skip
+            turns, misfits = self._yaw_turns({i: at_arc[i] for i in fast})
+            if not misfits:
+                break
+            for i in misfits:
+                del fast[i]
+        self._turns = turns
+
+    def _lay(
+        self,
+        start_yaw: float | None,
+        pts: np.ndarray,
+        dirs: np.ndarray,
+        line_len: np.ndarray,
+        heading: list[float | None],
+        trim_start: np.ndarray,
+        trim_end: np.ndarray,
+        node_kind: list[str],
+        node_vmax: np.ndarray,
+        arcs: dict[int, tuple[float, float, float]],
+    ) -> dict[int, int]:
+        """Lay the pieces along the m vertices ``pts`` (m, 3) [m], the segments' unit
+        ``dirs`` (m-1, 3), their straight lengths ``line_len`` (m-1,) [m] and headings [rad]
+        (None: vertical), the vertices' kinds, speed limits (m,) [m/s] and arcs (vertex ->
+        (R [m], turn [rad], sign)). Returns the index in the pieces of each vertex's arc."""
+        m = pts.shape[0]
+        vmax, amax = self.max_speed_mps, self.max_accel_mps2
+        at_arc: dict[int, int] = {}
         # junction speeds: forward/backward passes (entry at the current speed along the path)
         u0 = min(max(float(self.start_velocity @ dirs[0]), 0.0), vmax)
         v = self._junction_speeds(node_vmax, line_len, u0)
@@ -365,9 +440,43 @@ class Reference:
                 entry = pts[i] - trim_end[k] * d1
                 centre = entry + radius * normal
                 theta0 = math.atan2(entry[1] - centre[1], entry[0] - centre[0])
+                at_arc[i] = len(self._pieces)
                 self._pieces.append(_Arc(centre, radius, theta0, phi, sign, float(v[i]), yaw))
                 yaw += sign * phi
         self._last_yaw = yaw
+        return at_arc
+
+    def _yaw_turns(self, at_arc: dict[int, int]) -> tuple[list[_YawTurn], list[int]]:
+        """The yaw turns of the arcs ``at_arc`` (vertex -> index in the pieces) flown apart
+        from their tangent, in time order, and the vertices whose turn does not fit: it must
+        begin and end on the straight lines either side of the arc (lines without a turn of
+        their own, each shared with a neighbouring arc's turn without overlap), and lead or
+        lag the motion by at most ``max_yaw_lag_rad``."""
+        starts = np.concatenate([[0.0], np.cumsum([q.duration for q in self._pieces])])
+        w, alpha = self.max_yaw_rate_radps, self.max_yaw_accel_radps2
+        turns: list[_YawTurn] = []
+        misfits: list[int] = []
+        taken = dict.fromkeys(range(len(self._pieces)), 0.0)  # [s] of each line's start used
+        for i, j in sorted(at_arc.items(), key=lambda kv: kv[1]):
+            arc = self._pieces[j]
+            assert isinstance(arc, _Arc)
+            prof = Trapezoid.fit(arc.sweep, 0.0, 0.0, w, alpha)
+            lead = 0.5 * (prof.duration - arc.duration)  # [s] on each line
+            before = self._pieces[j - 1] if j > 0 else None
+            after = self._pieces[j + 1] if j + 1 < len(self._pieces) else None
+            fits = (
+                isinstance(before, _Line) and before.turn is None
+                and isinstance(after, _Line) and after.turn is None
+                and taken[j - 1] + lead <= before.duration
+                and lead <= after.duration
+                and prof.at(lead)[0] <= self.max_yaw_lag_rad
+            )  # fmt: skip
+            if not fits:
+                misfits.append(i)
+                continue
+            taken[j + 1] = lead
+            turns.append(_YawTurn(float(starts[j]) - lead, arc.yaw0, arc.sign, prof))
+        return turns, misfits
 
     def _junction_speeds(
         self, node_vmax: np.ndarray, line_len: np.ndarray, u0: float
@@ -428,6 +537,9 @@ class Reference:
         tau = max(tau, 0.0)
         k = min(bisect.bisect_right(self._starts, tau) - 1, len(self._pieces) - 1)
         pos, vel, acc, yaw, yaw_rate = self._pieces[k].at(tau - self._starts[k])
+        j = bisect.bisect_right(self._turn_starts, tau) - 1
+        if j >= 0 and tau < self._turns[j].end:  # across an arc the yaw turns on its own
+            yaw, yaw_rate = self._turns[j].at(tau)
         return Setpoint(t, pos, vel, acc, wrap_angle(yaw), yaw_rate)
 
     def sample_many(self, times: np.ndarray) -> dict[str, np.ndarray]:

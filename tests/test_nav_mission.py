@@ -262,6 +262,10 @@ def test_the_way_home_is_planned_around_walls_and_ends_at_home() -> None:
     cs = ConfigurationSpace(grid, task.planning.robot_radius_m, task.planning.check_margin_m)
     assert cs.path_is_free(path[:-1])
     assert np.hypot(*(path[-1] - path[-2])) <= 0.6 + 1e-9
+    # flying it, the check for a blocked way home does not count that approach: else the
+    # way home would be planned again every second
+    flown = np.column_stack([path, np.ones(len(path))])
+    assert task.path_blocked(flown, grid) and not task.home_path_blocked(flown, grid)
     # a 0.65 m door, closed at the check margin (0.7 m needed): out at the second pass's
     # path-check margin, as the explorer may have come in
     narrow = _walled_room()
@@ -308,3 +312,52 @@ def test_the_braking_line_ends_where_the_planned_free_space_does() -> None:
     assert m._braking_point(est)[0] == pytest.approx(2.95 - clearance, abs=0.06)
     est.position[0] = 2.97 - clearance  # less than min_braking_line_m (5 cm) before it: none
     assert m._braking_point(est) is None
+
+
+def _room_with_a_wide_door(crate: bool = False):  # noqa: ANN202
+    """An 8 x 5 m room (0.05 m cells) split by a wall at x = 4 m with a door at y = 3-4.6 m;
+    with ``crate``, a 0.8 m crate at x 4.6-5.4 m, y 2.2-3.0 m."""
+    from maps.grid import OccupancyGrid
+
+    s = np.zeros((100, 160))
+    s[:2, :] = s[-2:, :] = 100
+    s[:, :2] = s[:, -2:] = 100
+    s[:60, 79:81] = 100
+    if crate:
+        s[44:60, 92:108] = 100
+    return OccupancyGrid.from_states(s, 0.05)
+
+
+def test_a_way_home_blocked_on_a_new_map_is_planned_again() -> None:
+    from nav.mission import GotoTask
+    from nav.planning import ConfigurationSpace
+
+    # home (1, 1) and the goal (7, 1) on either side of the wall; the way home goes through
+    # the door. Once the vehicle is on it, the map shows a crate on it: the rest of the way
+    # home must go around the crate, as the map now shows it
+    room, crated = _room_with_a_wide_door(), _room_with_a_wide_door(crate=True)
+    crate_lo, crate_hi = np.array([4.6, 2.2]), np.array([5.4, 3.0])
+    m = Mission(GotoTask(np.array([7.0, 1.0, 1.0])), MissionConfig(return_home=True))
+    pos, t, grid = np.array([1.0, 1.0, 0.0]), 0.0, room
+    first_home_path = None
+    nearest_to_crate = math.inf
+    while t < 120.0 and not m.finished:
+        out = m.update(t, _estimate(t, pos), grid)
+        if m.mode == Mode.RETURN_HOME and first_home_path is None:
+            first_home_path = m._reference.points.copy()
+            grid = crated  # the scans show the crate from here on
+        if first_home_path is not None:
+            p = out.setpoint.position[:2]
+            gap = np.maximum(np.maximum(crate_lo - p, p - crate_hi), 0.0)
+            nearest_to_crate = min(nearest_to_crate, float(np.hypot(*gap)))
+        if out.armed:
+            pos = out.setpoint.position.copy()
+        t += 0.01
+    assert m.finished and m.failure is None
+    np.testing.assert_allclose(pos[:2], [1.0, 1.0], atol=0.05)  # landed at home
+    planning = m.task.planning
+    check = ConfigurationSpace(crated, planning.robot_radius_m, planning.check_margin_m)
+    assert not check.path_is_free(first_home_path[:, :2])  # the crate is on the first way
+    # the setpoints kept the vehicle's radius and the check margin from the crate, less a
+    # cell (the configuration space is on cell centres)
+    assert nearest_to_crate > planning.robot_radius_m + planning.check_margin_m - 0.05

@@ -215,3 +215,44 @@ def test_bad_input_raises() -> None:
     single = Reference(np.array([[1.0, 2.0]]), altitude_m=0.7)
     assert single.duration == 0.0
     np.testing.assert_array_equal(single.sample(1.0).position, [1.0, 2.0, 0.7])
+
+
+def test_a_corner_flown_faster_than_the_tangent_yaw_turns() -> None:
+    # a square's two 90 deg corners (R = 0.05 / (sqrt 2 - 1) = 0.121 m): with the yaw
+    # following the tangent, each arc is flown at w R = 0.121 m/s; with the yaw's own turn,
+    # at sqrt(a R) = 0.347 m/s, the yaw at most the turn's lead (29.4 deg) off the motion
+    square = np.array([[0.0, 0.0], [5.0, 0.0], [5.0, 5.0], [0.0, 5.0]])
+    lag = math.radians(60.0)
+    tied, free = Reference(square), Reference(square, max_yaw_lag_rad=lag)
+    radius = 0.05 / (math.sqrt(2.0) - 1.0)
+    for ref, corner_speed in ((tied, radius), (free, math.sqrt(radius))):
+        s = sampled(ref)
+        speed = np.linalg.norm(s["velocity"], axis=1)
+        mid = (s["t"] > 2.0) & (s["t"] < ref.end_time_s - 2.0)
+        assert speed[mid].min() == pytest.approx(corner_speed, rel=1e-3)
+        assert np.linalg.norm(s["acceleration"], axis=1).max() <= 1.0 + 1e-9
+        assert np.abs(s["yaw_rate"]).max() <= 1.0 + 1e-9
+        assert np.abs(np.diff(np.unwrap(s["yaw"]))).max() / DT <= 1.0 + 1e-6
+        heading = np.arctan2(s["velocity"][:, 1], s["velocity"][:, 0])
+        off = np.abs((heading - s["yaw"] + math.pi) % (2 * math.pi) - math.pi)[speed > 1e-3]
+        # the yaw turn: 0.5 s up to 1 rad/s, then 1 rad/s, centred on the 0.55 s arc
+        lead = 0.25 + ((math.pi / 2 + 0.5) - radius * math.pi / 2 / corner_speed) / 2 - 0.5
+        assert off.max() == pytest.approx(0.0 if ref is tied else lead, abs=2e-3)
+    # per corner, (v - c)^2 / (a v) of braking and the arc's length at c instead of 1 m/s
+    per_corner = [
+        (1 - c) ** 2 + radius * math.pi / 2 * (1 / c - 1) for c in (radius, math.sqrt(radius))
+    ]
+    assert tied.duration - free.duration == pytest.approx(
+        2 * (per_corner[0] - per_corner[1]), abs=1e-6
+    )
+    # yaw rate is the derivative of yaw through the turns as well
+    s = sampled(free)
+    y_int = s["yaw"][0] + np.concatenate(
+        [[0.0], np.cumsum(0.5 * (s["yaw_rate"][1:] + s["yaw_rate"][:-1]) * DT)]
+    )
+    assert np.abs(y_int - np.unwrap(s["yaw"])).max() < 1e-2
+    # lines too short for the turn's lead (0.76 s), or a lead over the limit: the tangent
+    # yaw, at w R, as before
+    hook = np.array([[0.0, 0.0], [0.3, 0.0], [0.3, 5.0]])
+    assert Reference(hook, max_yaw_lag_rad=lag)._turns == []
+    assert Reference(square, max_yaw_lag_rad=math.radians(25.0)).duration == tied.duration
