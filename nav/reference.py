@@ -447,36 +447,84 @@ class Reference:
         return at_arc
 
     def _yaw_turns(self, at_arc: dict[int, int]) -> tuple[list[_YawTurn], list[int]]:
-        """The yaw turns of the arcs ``at_arc`` (vertex -> index in the pieces) flown apart
-        from their tangent, in time order, and the vertices whose turn does not fit: it must
-        begin and end on the straight lines either side of the arc (lines without a turn of
-        their own, each shared with a neighbouring arc's turn without overlap), and lead or
-        lag the motion by at most ``max_yaw_lag_rad``."""
+        """The yaw turns across the arcs ``at_arc`` (vertex -> index in the pieces) flown
+        apart from their tangent, in time order, and the vertices whose turn does not fit.
+
+        An arc's turn is a rest-to-rest trapezoid over its angle, centred on the arc; arcs
+        whose turns would overlap share one over their net angle, centred on them together
+        (the corners of a short zig-zag). A turn fits when it spans its arcs, the other pieces
+        it overlaps are straight lines without a turn of their own, it begins after the
+        previous turn ends, and it leads or lags the tangent by at most ``max_yaw_lag_rad``."""
         starts = np.concatenate([[0.0], np.cumsum([q.duration for q in self._pieces])])
-        w, alpha = self.max_yaw_rate_radps, self.max_yaw_accel_radps2
+        vertex_of = {j: i for i, j in at_arc.items()}
+        groups: list[list[int]] = []  # pieces of the arcs sharing a turn, in order
+        for j in sorted(vertex_of):
+            groups.append([j])
+            while len(groups) > 1 and (
+                self._group_turn(groups[-2], starts).end
+                > self._group_turn(groups[-1], starts).start
+            ):
+                last = groups.pop()
+                groups[-1].extend(last)
         turns: list[_YawTurn] = []
         misfits: list[int] = []
-        taken = dict.fromkeys(range(len(self._pieces)), 0.0)  # [s] of each line's start used
-        for i, j in sorted(at_arc.items(), key=lambda kv: kv[1]):
-            arc = self._pieces[j]
-            assert isinstance(arc, _Arc)
-            prof = Trapezoid.fit(arc.sweep, 0.0, 0.0, w, alpha)
-            lead = 0.5 * (prof.duration - arc.duration)  # [s] on each line
-            before = self._pieces[j - 1] if j > 0 else None
-            after = self._pieces[j + 1] if j + 1 < len(self._pieces) else None
-            fits = (
-                isinstance(before, _Line) and before.turn is None
-                and isinstance(after, _Line) and after.turn is None
-                and taken[j - 1] + lead <= before.duration
-                and lead <= after.duration
-                and prof.at(lead)[0] <= self.max_yaw_lag_rad
-            )  # fmt: skip
-            if not fits:
-                misfits.append(i)
-                continue
-            taken[j + 1] = lead
-            turns.append(_YawTurn(float(starts[j]) - lead, arc.yaw0, arc.sign, prof))
+        for group in groups:
+            turn = self._place_turn(group, starts, turns[-1].end if turns else 0.0)
+            if turn is None:
+                misfits += [vertex_of[j] for j in group]
+            else:
+                turns.append(turn)
         return turns, misfits
+
+    def _group_turn(self, group: list[int], starts: np.ndarray) -> _YawTurn:
+        """The turn across the arcs at pieces ``group``: from the heading before the first
+        to the heading after the last, centred on them (``starts`` (k+1,) [s])."""
+        arcs = [self._pieces[j] for j in group]
+        net = sum(q.sign * q.sweep for q in arcs if isinstance(q, _Arc))
+        prof = Trapezoid.fit(abs(net), 0.0, 0.0, self.max_yaw_rate_radps, self.max_yaw_accel_radps2)
+        mid = 0.5 * (starts[group[0]] + starts[group[-1] + 1])
+        first = arcs[0]
+        assert isinstance(first, _Arc)
+        return _YawTurn(float(mid) - 0.5 * prof.duration, first.yaw0, math.copysign(1.0, net), prof)
+
+    def _plain(self, k: int) -> bool:
+        """Whether piece ``k`` is a straight line without a turn of its own."""
+        q = self._pieces[k]
+        return isinstance(q, _Line) and q.turn is None
+
+    def _place_turn(
+        self, group: list[int], starts: np.ndarray, not_before: float
+    ) -> _YawTurn | None:
+        """The turn across the arcs at pieces ``group`` (``starts`` (k+1,) [s]), centred on
+        them and moved as far as needed into the straight lines without a turn of their
+        own either side (not before ``not_before`` [s], the previous turn's end), or None
+        when it does not fit there, does not span the arcs, or leads or lags the pieces'
+        own yaw by more than ``max_yaw_lag_rad`` (sampled every 20 ms and at every piece
+        boundary)."""
+        first, last = group[0], group[-1]
+        if not all(self._plain(k) for k in range(first, last + 1) if k not in group):
+            return None
+        lo = first
+        while lo > 0 and self._plain(lo - 1):
+            lo -= 1
+        hi = last + 1
+        while hi < len(self._pieces) and self._plain(hi):
+            hi += 1
+        earliest, latest = max(float(starts[lo]), not_before), float(starts[hi])
+        turn = self._group_turn(group, starts)
+        span = turn.profile.duration
+        begin = min(max(turn.start, earliest), latest - span)
+        if begin < earliest or begin > starts[first] or begin + span < starts[last + 1]:
+            return None
+        turn = _YawTurn(begin, turn.yaw0, turn.sign, turn.profile)
+        grid = np.arange(turn.start, turn.end, 0.02)
+        bounds = starts[(starts > turn.start) & (starts < turn.end)]
+        for tau in np.concatenate([grid, bounds, [turn.end]]):
+            k = min(int(np.searchsorted(starts, tau, side="right")) - 1, len(self._pieces) - 1)
+            own = self._pieces[k].at(float(tau) - float(starts[k]))[3]
+            if abs(turn.at(float(tau))[0] - own) > self.max_yaw_lag_rad:
+                return None
+        return turn
 
     def _junction_speeds(
         self, node_vmax: np.ndarray, line_len: np.ndarray, u0: float

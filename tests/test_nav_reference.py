@@ -251,8 +251,40 @@ def test_a_corner_flown_faster_than_the_tangent_yaw_turns() -> None:
         [[0.0], np.cumsum(0.5 * (s["yaw_rate"][1:] + s["yaw_rate"][:-1]) * DT)]
     )
     assert np.abs(y_int - np.unwrap(s["yaw"])).max() < 1e-2
-    # lines too short for the turn's lead (0.76 s), or a lead over the limit: the tangent
-    # yaw, at w R, as before
+    # a turn moves into the lines either side as far as they have the time: after 0.3 m
+    # from rest it begins with the line, and stays within the lag
     hook = np.array([[0.0, 0.0], [0.3, 0.0], [0.3, 5.0]])
-    assert Reference(hook, max_yaw_lag_rad=lag)._turns == []
+    early = Reference(hook, max_yaw_lag_rad=lag)
+    assert [q.start for q in early._turns] == [0.0]
+    s = sampled(early)
+    heading = np.arctan2(s["velocity"][:, 1], s["velocity"][:, 0])
+    moving = np.linalg.norm(s["velocity"], axis=1) > 1e-3
+    off = np.abs((heading - s["yaw"] + math.pi) % (2 * math.pi) - math.pi)[moving]
+    assert off.max() <= lag + 1e-9
+    assert np.abs(s["yaw_rate"]).max() <= 1.0 + 1e-9
+    # after a line with a turn of its own (from a start facing north) it could begin only
+    # at the arc and would lag 73 deg at its end: the tangent yaw, at w R; and a limit
+    # below the square's 29.4 deg gives the tangent yaw there too
+    assert Reference(hook, start_yaw_rad=math.pi / 2, max_yaw_lag_rad=lag)._turns == []
     assert Reference(square, max_yaw_lag_rad=math.radians(25.0)).duration == tied.duration
+
+
+def test_corners_whose_turns_would_overlap_share_one() -> None:
+    # two left corners 0.6 m apart (a U): their turns would overlap, so one turn of pi
+    # spans both arcs, within the lag; an S of the same corners turns by nothing net, the
+    # yaw could not follow its arcs: the tangent yaw, as before
+    lag = math.radians(60.0)
+    u_turn = np.array([[0.0, 0.0], [5.0, 0.0], [5.0, 0.6], [0.0, 0.6]])
+    s_bend = np.array([[0.0, 0.0], [5.0, 0.0], [5.0, 0.6], [10.0, 0.6]])
+    shared = Reference(u_turn, max_yaw_lag_rad=lag)
+    assert len(shared._turns) == 1
+    assert shared._turns[0].profile.length == pytest.approx(math.pi)
+    assert shared.duration < Reference(u_turn).duration - 2.0
+    s = sampled(shared)
+    heading = np.arctan2(s["velocity"][:, 1], s["velocity"][:, 0])
+    moving = np.linalg.norm(s["velocity"], axis=1) > 1e-3
+    off = np.abs((heading - s["yaw"] + math.pi) % (2 * math.pi) - math.pi)[moving]
+    assert off.max() <= lag + 1e-9
+    assert np.abs(s["yaw_rate"]).max() <= 1.0 + 1e-9
+    bend = Reference(s_bend, max_yaw_lag_rad=lag)
+    assert bend._turns == [] and bend.duration == Reference(s_bend).duration
