@@ -71,9 +71,10 @@ class MissionConfig:
     braking_max_yaw_offset_rad: float = math.radians(7.0)
     max_yaw_rate_radps: float = 1.0  # [rad/s]
     # [rad] across a blended corner the yaw may lead or lag the motion by this much, so the
-    # arc is flown at its acceleration limit rather than the yaw rate's (Reference): the
-    # laser's 240 deg still sees the way ahead (docs/planning.md, "Session 24")
-    max_yaw_lag_rad: float = math.radians(60.0)
+    # arc is flown at its acceleration limit rather than the yaw rate's (Reference). Off:
+    # at 60 deg whole office explores were 4.5 % shorter, but the guard acted four times as
+    # long and one of 20 touched a block in a 0.8 m slot (docs/planning.md, "Session 24")
+    max_yaw_lag_rad: float = 0.0
     touchdown_height_m: float = 0.06  # [m] above the resting height: counts as landed
     return_home: bool = False  # fly back to the start when the task is exhausted
     low_battery_fraction: float = 0.25  # [-] remaining charge that triggers return home

@@ -22,12 +22,13 @@ segment. The arc speed is ``c = min(v_max, sqrt(a_max R), yaw_rate_max R)``: the
 acceleration stays within ``a_max`` and the heading, which follows the tangent, turns at
 ``c / R <= yaw_rate_max``. With ``max_yaw_lag_rad`` the yaw need not follow the tangent
 through an arc: the arc is flown at ``min(v_max, sqrt(a_max R))`` and the yaw turns from the
-old heading to the new one on a rest-to-rest yaw-rate trapezoid centred on the arc's
-midpoint, beginning on the line before it and ending on the line after it. The laser then
-looks up to the trapezoid's lead ahead of the motion before the arc and lags it as much
-after; a corner where that exceeds ``max_yaw_lag_rad``, or whose lines have not the time
-for the turn, keeps the tangent yaw. On a 90 deg corner cut by 5 cm (R = 0.12 m) the arc
-speed goes from 0.12 to 0.35 m/s and the yaw is at most 29 deg off the motion. Corners
+old heading to the new one on a rest-to-rest yaw-rate trapezoid centred on the arc, from the
+line before it to the line after it (moved into one of them as far as the other has not the
+time); corners whose turns would overlap share one over their net angle. The laser then
+looks ahead of the motion before the arc and lags it after; a corner whose turn would be
+more than ``max_yaw_lag_rad`` off the tangent, or overlap anything but straight lines
+without a turn of their own, keeps the tangent yaw. On a 90 deg corner cut by 5 cm (R = 0.12
+m) the arc speed goes from 0.12 to 0.35 m/s and the yaw is at most 29 deg off. Corners
 sharper than ``max_blend_angle_rad``, corners next to a
 climbing segment, and U-turns become stop + pivot. A replan in flight may ask for its first
 segment, the braking line along the current motion, to be flown at the current yaw and to
