@@ -182,8 +182,8 @@ class _Pivot:
 
 @dataclass(frozen=True)
 class _YawTurn:
-    """The yaw across an arc flown faster than the yaw rate lets the tangent turn: from the
-    line's heading before the arc to the one after it, over times the pieces' own yaw."""
+    """The yaw across arcs flown faster than the yaw rate lets the tangent turn, from the
+    heading before them to the one after them; while it lasts it replaces the pieces' yaw."""
 
     start: float  # [s] from the reference's start
     yaw0: float  # [rad] heading before the arc (unwrapped)
