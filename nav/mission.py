@@ -754,7 +754,7 @@ class Mission:
             except MissionError as exc:
                 self._hover_then_land(t, est, str(exc))
                 return
-            path = np.column_stack([path[:, :2], np.full(len(path), self._cruise_z)])
+            path = self._at_cruise(path[:, :2])
         self._follow(t, est, path, via)
         self._enter(Mode.RETURN_HOME, t)
 

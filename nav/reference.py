@@ -364,6 +364,8 @@ class Reference:
             self._pieces = []
             at_arc = self._lay(start_yaw, pts, dirs, line_len, heading, trim_start, trim_end,
                                node_kind, speeds, arcs)  # fmt: skip
+            if not fast:  # the yaw on the tangent everywhere
+                return
             turns, misfits = self._yaw_turns({i: at_arc[i] for i in fast})
             if not misfits:
                 break

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from nav.angles import wrap_angle
 from nav.msgs import Setpoint
 from nav.reference import Reference, Trapezoid
 
@@ -19,6 +20,20 @@ def sampled(ref: Reference) -> dict[str, np.ndarray]:
     out = ref.sample_many(ts)
     out["t"] = ts
     return out
+
+
+def yaw_off_motion(s: dict[str, np.ndarray]) -> np.ndarray:
+    """(k,) |yaw - direction of travel| [rad] of the samples moving faster than 1 mm/s."""
+    v = s["velocity"]
+    moving = np.linalg.norm(v[:, :2], axis=1) > 1e-3
+    return np.abs(wrap_angle(np.arctan2(v[:, 1], v[:, 0]) - s["yaw"]))[moving]
+
+
+def yaw_rate_integral_error(s: dict[str, np.ndarray]) -> float:
+    """Largest gap [rad] between the yaw and the trapezoidal integral of the yaw rate."""
+    rate = s["yaw_rate"]
+    y_int = s["yaw"][0] + np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * DT)])
+    return float(np.abs(y_int - np.unwrap(s["yaw"])).max())
 
 
 @pytest.fixture(scope="module")
@@ -51,11 +66,7 @@ def test_velocity_is_the_derivative_of_position(samples: dict[str, np.ndarray]) 
     # the integral of acceleration is the velocity (robust to acceleration steps)
     v_int = v[0] + np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (a[1:] + a[:-1]) * DT, 0)])
     assert np.abs(v_int - v).max() < 1e-2
-    # yaw rate is the derivative of yaw
-    y_int = samples["yaw"][0] + np.concatenate(
-        [[0.0], np.cumsum(0.5 * (samples["yaw_rate"][1:] + samples["yaw_rate"][:-1]) * DT)]
-    )
-    assert np.abs(y_int - np.unwrap(samples["yaw"])).max() < 1e-2
+    assert yaw_rate_integral_error(samples) < 1e-2  # yaw rate is the derivative of yaw
 
 
 def test_endpoints_exact_and_at_rest(ref: Reference) -> None:
@@ -233,8 +244,7 @@ def test_a_corner_flown_faster_than_the_tangent_yaw_turns() -> None:
         assert np.linalg.norm(s["acceleration"], axis=1).max() <= 1.0 + 1e-9
         assert np.abs(s["yaw_rate"]).max() <= 1.0 + 1e-9
         assert np.abs(np.diff(np.unwrap(s["yaw"]))).max() / DT <= 1.0 + 1e-6
-        heading = np.arctan2(s["velocity"][:, 1], s["velocity"][:, 0])
-        off = np.abs((heading - s["yaw"] + math.pi) % (2 * math.pi) - math.pi)[speed > 1e-3]
+        off = yaw_off_motion(s)
         # the yaw turn: 0.5 s up to 1 rad/s, then 1 rad/s, centred on the 0.55 s arc
         lead = 0.25 + ((math.pi / 2 + 0.5) - radius * math.pi / 2 / corner_speed) / 2 - 0.5
         assert off.max() == pytest.approx(0.0 if ref is tied else lead, abs=2e-3)
@@ -246,21 +256,14 @@ def test_a_corner_flown_faster_than_the_tangent_yaw_turns() -> None:
         2 * (per_corner[0] - per_corner[1]), abs=1e-6
     )
     # yaw rate is the derivative of yaw through the turns as well
-    s = sampled(free)
-    y_int = s["yaw"][0] + np.concatenate(
-        [[0.0], np.cumsum(0.5 * (s["yaw_rate"][1:] + s["yaw_rate"][:-1]) * DT)]
-    )
-    assert np.abs(y_int - np.unwrap(s["yaw"])).max() < 1e-2
+    assert yaw_rate_integral_error(sampled(free)) < 1e-2
     # a turn moves into the lines either side as far as they have the time: after 0.3 m
     # from rest it begins with the line, and stays within the lag
     hook = np.array([[0.0, 0.0], [0.3, 0.0], [0.3, 5.0]])
     early = Reference(hook, max_yaw_lag_rad=lag)
     assert [q.start for q in early._turns] == [0.0]
     s = sampled(early)
-    heading = np.arctan2(s["velocity"][:, 1], s["velocity"][:, 0])
-    moving = np.linalg.norm(s["velocity"], axis=1) > 1e-3
-    off = np.abs((heading - s["yaw"] + math.pi) % (2 * math.pi) - math.pi)[moving]
-    assert off.max() <= lag + 1e-9
+    assert yaw_off_motion(s).max() <= lag + 1e-9
     assert np.abs(s["yaw_rate"]).max() <= 1.0 + 1e-9
     # after a line with a turn of its own (from a start facing north) it could begin only
     # at the arc and would lag 73 deg at its end: the tangent yaw, at w R; and a limit
@@ -281,10 +284,7 @@ def test_corners_whose_turns_would_overlap_share_one() -> None:
     assert shared._turns[0].profile.length == pytest.approx(math.pi)
     assert shared.duration < Reference(u_turn).duration - 2.0
     s = sampled(shared)
-    heading = np.arctan2(s["velocity"][:, 1], s["velocity"][:, 0])
-    moving = np.linalg.norm(s["velocity"], axis=1) > 1e-3
-    off = np.abs((heading - s["yaw"] + math.pi) % (2 * math.pi) - math.pi)[moving]
-    assert off.max() <= lag + 1e-9
+    assert yaw_off_motion(s).max() <= lag + 1e-9
     assert np.abs(s["yaw_rate"]).max() <= 1.0 + 1e-9
     bend = Reference(s_bend, max_yaw_lag_rad=lag)
     assert bend._turns == [] and bend.duration == Reference(s_bend).duration
