@@ -34,7 +34,7 @@ from nav.explore import Frontier, FrontierExplorer
 from nav.guard import GuardConfig, ProximityGuard, ScanObstacles
 from nav.msgs import Setpoint, StateEstimate
 from nav.planning import DEFAULT_EFFORT, Planner, window_cspace
-from nav.reference import Reference
+from nav.reference import PacedReference, Reference
 
 
 class Mode(StrEnum):
@@ -75,6 +75,15 @@ class MissionConfig:
     # at 60 deg whole office explores were 4.5 % shorter, but the guard acted four times as
     # long and one of 20 touched a block in a 0.8 m slot (docs/planning.md, "Session 24")
     max_yaw_lag_rad: float = 0.0
+    # [m] a path's reference slows its clock while it leads the estimate by more than this
+    # horizontally, and stops it at pace_stop_lead_m (PacedReference): a vehicle the guard
+    # holds back is waited for, not chased. Over a whole office explore the lead stays below
+    # 0.32 m, so in normal flight the reference runs on mission time
+    pace_lead_m: float = 0.35
+    pace_stop_lead_m: float = 0.6  # [m]
+    # [s] a path whose clock has stood this long is given up: the task chooses again (the
+    # way home is planned again) from where the vehicle is
+    pace_stall_s: float = 3.0
     touchdown_height_m: float = 0.06  # [m] above the resting height: counts as landed
     return_home: bool = False  # fly back to the start when the task is exhausted
     low_battery_fraction: float = 0.25  # [-] remaining charge that triggers return home
@@ -524,7 +533,7 @@ class Mission:
         self.mode = Mode.ALIGN
         self.failure: str | None = None  # why the mission could not be completed
         self.home: np.ndarray | None = None  # (3,) resting position on the ground [m]
-        self._reference: Reference | None = None
+        self._reference: PacedReference | None = None
         self._mode_since = 0.0  # [s] time the current mode was entered
         self._hold: Setpoint | None = None
         self._manual: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
@@ -643,12 +652,14 @@ class Mission:
                 self._start_landing(t, est)
             else:
                 return self._hold_setpoint(t)
+        if self._reference is not None:
+            self._reference.advance(t, est.position)
         flying = self.mode in (Mode.FLY, Mode.RETURN_HOME) and self._reference is not None
-        if flying and self._replan_due(t, grid):
+        if flying and (self._stalled() or self._replan_due(t, grid)):
             if self.mode == Mode.FLY:
-                self._reference = None  # the path is blocked or the goal is stale: choose again
+                self._reference = None  # blocked, held back, or the goal is stale: choose again
             else:
-                self._go_home(t, est)  # the way home is blocked on the new map: plan it again
+                self._go_home(t, est)  # the way home is blocked or held back: plan it again
         elif flying and self.mode == Mode.FLY:
             self._pass_through(t, est, grid)
         if self.mode in (Mode.TAKEOFF, Mode.FLY, Mode.RETURN_HOME) and (
@@ -665,6 +676,12 @@ class Mission:
                 return self._rest(t, est)
         assert self._reference is not None
         return self._reference.sample(t)
+
+    def _stalled(self) -> bool:
+        """True when the reference's clock has stood ``pace_stall_s``: the vehicle is held
+        back from the path (by the guard, on a map that has the path clear)."""
+        assert self._reference is not None
+        return self._reference.stopped_s >= self.config.pace_stall_s
 
     def _replan_due(self, t: float, grid: OccupancyGrid | None) -> bool:
         """At ``replan_interval_s``: ask the task whether the remaining path still holds (the
@@ -720,12 +737,14 @@ class Mission:
     def _start_takeoff(self, t: float, est: StateEstimate) -> None:
         assert self.home is not None
         top = self._cruise_point(self.home)
-        self._reference = Reference(
-            np.vstack([self.home, top]),
-            start_time_s=t,
-            start_yaw_rad=_yaw_of(est.quaternion),
-            max_speed_mps=self.config.climb_speed_mps,
-            max_accel_mps2=self.config.max_accel_mps2,
+        self._reference = PacedReference(  # vertical: the clock is mission time
+            Reference(
+                np.vstack([self.home, top]),
+                start_time_s=t,
+                start_yaw_rad=_yaw_of(est.quaternion),
+                max_speed_mps=self.config.climb_speed_mps,
+                max_accel_mps2=self.config.max_accel_mps2,
+            )
         )
         self._enter(Mode.TAKEOFF, t)
 
@@ -734,12 +753,14 @@ class Mission:
         here = est.position.copy()
         floor = here.copy()
         floor[2] = self.home[2] - 0.05  # aim slightly below the resting height: settle firmly
-        self._reference = Reference(
-            np.vstack([here, floor]),
-            start_time_s=t,
-            start_yaw_rad=_yaw_of(est.quaternion),
-            max_speed_mps=self.config.land_speed_mps,
-            max_accel_mps2=self.config.max_accel_mps2,
+        self._reference = PacedReference(
+            Reference(
+                np.vstack([here, floor]),
+                start_time_s=t,
+                start_yaw_rad=_yaw_of(est.quaternion),
+                max_speed_mps=self.config.land_speed_mps,
+                max_accel_mps2=self.config.max_accel_mps2,
+            )
         )
         self._enter(Mode.LAND, t)
 
@@ -806,7 +827,7 @@ class Mission:
         yaw = _yaw_of(est.quaternion)
         v = est.velocity
         off = abs(wrap_angle(math.atan2(v[1], v[0]) - yaw))
-        self._reference = Reference(
+        reference = Reference(
             path,
             start_time_s=t,
             start_yaw_rad=yaw,
@@ -817,6 +838,7 @@ class Mission:
             hold_first_yaw=via is not None and off > cfg.braking_max_yaw_offset_rad,
             max_yaw_lag_rad=cfg.max_yaw_lag_rad,
         )
+        self._reference = PacedReference(reference, cfg.pace_lead_m, cfg.pace_stop_lead_m)
 
     def _hover(self, t: float, est: StateEstimate, duration_s: float) -> None:
         """Hover for ``duration_s`` [s], then land: at the end of the current reference (the
@@ -825,7 +847,7 @@ class Mission:
         if self._reference is None:
             self._hold_here(t, est, duration_s)
             return
-        self._hold = self._reference.sample(self._reference.end_time_s)
+        self._hold = self._reference.final()
         self._hover_duration = duration_s
         self._reference = None
         self._enter(Mode.HOVER, t)

@@ -605,3 +605,101 @@ class Reference:
             "yaw": np.array([s.yaw for s in sps]),
             "yaw_rate": np.array([s.yaw_rate for s in sps]),
         }
+
+
+class PacedReference:
+    """A :class:`Reference` flown on a clock of its own, which slows down to a stop while the
+    vehicle lags the reference, so that a vehicle held back (the proximity guard braking it,
+    a push) is waited for rather than chased.
+
+    The reference is sampled at ``tau``, which runs at the rate ``s`` in [0, 1] of mission
+    time: ``s`` aims at 1 while the reference's horizontal position leads the estimate by at
+    most ``lead_m``, at 0 from ``stop_lead_m`` on (linear between), and moves toward that aim
+    at most ``fall_per_s`` down and ``rise_per_s`` up per second. The setpoint is the
+    reference's at ``tau`` with the chain rule applied: velocity ``r'(tau) s``, acceleration
+    ``r''(tau) s^2 + r'(tau) ds/dt``, yaw rate ``psi'(tau) s``, stamped with mission time.
+    Resuming at ``rise_per_s`` 1/s from a stop adds at most 1 m/s^2 at 1 m/s.
+
+    Without it, the guard stopped the vehicle while the reference ran on; let go, the position
+    loop flew at a setpoint half a metre ahead, on top of the reference's own 1 m/s of
+    feed-forward, at up to 1.95 m/s (docs/planning.md, "Session 25"). While the vehicle keeps
+    within ``lead_m`` (the lead stays below 0.32 m over a whole office explore) ``tau`` is
+    mission time exactly and the setpoints are the reference's own.
+
+    Parameters
+    ----------
+    reference
+        The reference; its ``start_time_s`` is the mission time at which ``tau`` starts.
+    lead_m, stop_lead_m
+        Lead [m] at which the clock starts to slow and at which it stops (``lead_m`` inf:
+        the clock is mission time).
+    fall_per_s, rise_per_s
+        Largest change of the rate [1/s] downward and upward.
+    """
+
+    def __init__(
+        self,
+        reference: Reference,
+        lead_m: float = math.inf,
+        stop_lead_m: float = math.inf,
+        fall_per_s: float = 2.0,
+        rise_per_s: float = 1.0,
+    ) -> None:
+        if not 0.0 < lead_m < stop_lead_m and not lead_m == stop_lead_m == math.inf:
+            raise ValueError(f"need 0 < lead_m < stop_lead_m, got {lead_m}, {stop_lead_m}")
+        if not (fall_per_s > 0.0 and rise_per_s > 0.0):
+            raise ValueError("fall_per_s and rise_per_s must be positive")
+        self.reference = reference
+        self.lead_m = float(lead_m)
+        self.stop_lead_m = float(stop_lead_m)
+        self.fall_per_s = float(fall_per_s)
+        self.rise_per_s = float(rise_per_s)
+        self.rate = 1.0  # [-] d tau / dt
+        self.rate_change = 0.0  # [1/s] d rate / dt over the last advance
+        self.delay_s = 0.0  # [s] t - tau: how far the clock is behind mission time
+        self.stopped_s = 0.0  # [s] how long the clock has been stopped
+        self._t = reference.start_time_s  # [s] mission time of the last advance
+
+    @property
+    def points(self) -> np.ndarray:
+        """(m, 3) the reference's waypoints [m]."""
+        return self.reference.points
+
+    def clock(self, t: float) -> float:
+        """The reference's time ``tau`` [s] at mission time ``t`` [s] (at the current rate
+        past the last :meth:`advance`)."""
+        return t - self.delay_s - (1.0 - self.rate) * max(t - self._t, 0.0)
+
+    def advance(self, t: float, position: np.ndarray) -> None:
+        """Move the clock to mission time ``t`` [s], its rate set by the lead of the
+        reference over ``position`` (3,) [m] (the estimate, in W) at the clock's last time."""
+        dt = t - self._t
+        if dt <= 0.0 or self.lead_m == math.inf:
+            return
+        lead = self.reference.sample(self.clock(self._t)).position[:2] - position[:2]
+        span = self.stop_lead_m - self.lead_m
+        aim = min(max((self.stop_lead_m - math.hypot(lead[0], lead[1])) / span, 0.0), 1.0)
+        step = min(max(aim - self.rate, -self.fall_per_s * dt), self.rise_per_s * dt)
+        self.delay_s += (1.0 - self.rate) * dt  # the rate held since the last advance
+        self.rate += step
+        self.rate_change = step / dt
+        self.stopped_s = self.stopped_s + dt if self.rate == 0.0 else 0.0
+        self._t = t
+
+    def done(self, t: float) -> bool:
+        """True once the clock at mission time ``t`` [s] is at or past the reference's end."""
+        return self.reference.done(self.clock(t))
+
+    def sample(self, t: float) -> Setpoint:
+        """The setpoint at mission time ``t`` [s] (class docstring)."""
+        sp = self.reference.sample(self.clock(t))
+        s, ds = self.rate, self.rate_change
+        if s == 1.0 and ds == 0.0:
+            return Setpoint(t, sp.position, sp.velocity, sp.acceleration, sp.yaw, sp.yaw_rate)
+        vel = sp.velocity * s
+        acc = sp.acceleration * (s * s) + sp.velocity * ds
+        return Setpoint(t, sp.position, vel, acc, sp.yaw, sp.yaw_rate * s)
+
+    def final(self) -> Setpoint:
+        """The rest at the last waypoint and heading (stamped with the reference's end)."""
+        return self.reference.sample(self.reference.end_time_s)

@@ -361,3 +361,41 @@ def test_a_way_home_blocked_on_a_new_map_is_planned_again() -> None:
     # the setpoints kept the vehicle's radius and the check margin from the crate, less a
     # cell (the configuration space is on cell centres)
     assert nearest_to_crate > planning.robot_radius_m + planning.check_margin_m - 0.05
+
+
+class _EastTo8:
+    """A path east to x = 8 m from wherever the vehicle is; records when it was asked."""
+
+    def __init__(self, clock: list[float]) -> None:
+        self.clock, self.times, self.starts = clock, [], []
+
+    def next_path(self, position, grid):  # noqa: ANN001, ANN201
+        self.times.append(self.clock[0])
+        self.starts.append(np.array(position, float))
+        return np.array([position, [8.0, position[1], 1.0]])
+
+
+def test_a_vehicle_held_back_is_waited_for_then_given_a_new_path() -> None:
+    # something only the vehicle meets (the guard braking it) holds it at x = 3 m: the
+    # reference waits 0.6-0.85 m ahead instead of running on to x = 8, and once its clock
+    # has stood pace_stall_s the task is asked again, from where the vehicle is
+    cfg = MissionConfig()
+    clock = [0.0]
+    task = _EastTo8(clock)
+    m = Mission(task, cfg)
+    pos, t, held_at, lead = HOME.copy(), 0.0, None, []
+    while len(task.times) < 2 and t < 40.0:
+        clock[0] = t
+        out = m.update(t, _estimate(t, pos))
+        if m.mode == Mode.FLY:
+            lead.append(out.setpoint.position[0] - pos[0])
+        pos = out.setpoint.position.copy() if out.armed else pos
+        if pos[0] > 3.0:
+            pos[0], held_at = 3.0, held_at or t
+        t += 0.01
+    assert held_at is not None and len(task.times) == 2
+    assert 0.6 <= max(lead) <= 0.85
+    # the clock stops once the lead, growing at 1 m/s at most, is near 0.6 m (0.86 s after
+    # the hold here), and stands pace_stall_s
+    assert cfg.pace_stall_s + 0.55 < task.times[1] - held_at < cfg.pace_stall_s + 1.0
+    np.testing.assert_allclose(task.starts[1][:2], [3.0, HOME[1]], atol=1e-9)

@@ -9,7 +9,7 @@ import pytest
 
 from nav.angles import wrap_angle
 from nav.msgs import Setpoint
-from nav.reference import Reference, Trapezoid
+from nav.reference import PacedReference, Reference, Trapezoid
 
 DT = 1e-3  # [s] sampling step of the checks
 PATH = np.array([[0.0, 0.0], [5.0, 0.0], [5.0, 4.0], [2.0, 6.0], [2.2, 6.1], [0.0, 0.5]])
@@ -288,3 +288,68 @@ def test_corners_whose_turns_would_overlap_share_one() -> None:
     assert np.abs(s["yaw_rate"]).max() <= 1.0 + 1e-9
     bend = Reference(s_bend, max_yaw_lag_rad=lag)
     assert bend._turns == [] and bend.duration == Reference(s_bend).duration
+
+
+def _fly_paced(paced: PacedReference, held: tuple[float, float], dt: float = 0.01):  # noqa: ANN202
+    """Step ``paced`` with a vehicle on its setpoints but for the (t0, t1) [s] ``held``, when
+    it stays where it was; (t, setpoint, vehicle position, rate) at each step."""
+    t, pos, out = paced.reference.start_time_s, paced.sample(0.0).position.copy(), []
+    while not paced.done(t) and t < 60.0:
+        paced.advance(t, pos)
+        sp = paced.sample(t)
+        out.append((t, sp, pos.copy(), paced.rate))
+        if not held[0] <= t < held[1]:
+            pos = sp.position.copy()
+        t += dt
+    return out
+
+
+def test_a_paced_reference_is_the_reference_while_the_vehicle_keeps_up() -> None:
+    ref = Reference(PATH, start_time_s=3.0)
+    trace = _fly_paced(PacedReference(ref, 0.35, 0.6), (math.inf, math.inf))
+    assert trace[-1][0] == pytest.approx(ref.end_time_s, abs=0.011)
+    for t, sp, _, rate in trace:
+        own = ref.sample(t)
+        assert rate == 1.0 and sp.stamp == t
+        for a, b in ((sp.position, own.position), (sp.velocity, own.velocity),
+                     (sp.acceleration, own.acceleration)):  # fmt: skip
+            assert np.array_equal(a, b)
+        assert (sp.yaw, sp.yaw_rate) == (own.yaw, own.yaw_rate)
+
+
+def test_a_paced_reference_waits_for_a_vehicle_held_back() -> None:
+    # 10 m east at 1 m/s; the vehicle is held where it is from 4 s to 9 s
+    ref = Reference(np.array([[0.0, 0.0], [10.0, 0.0]]))
+    paced = PacedReference(ref, 0.35, 0.6)
+    trace = _fly_paced(paced, (4.0, 9.0))
+    t = np.array([tr[0] for tr in trace])
+    p = np.array([tr[1].position for tr in trace])
+    v = np.array([tr[1].velocity for tr in trace])
+    a = np.array([tr[1].acceleration for tr in trace])
+    lead = np.array([tr[1].position[0] - tr[2][0] for tr in trace])
+    rate = np.array([tr[3] for tr in trace])
+    held = (t > 4.0) & (t < 9.0)
+    # the clock stops with the reference between 0.6 m ahead and 0.6 m plus the distance
+    # the falling rate lets it run on (at most 1 m/s * 1 / (2 * 2/s) = 0.25 m)
+    assert rate[held].min() == 0.0 and 0.6 <= lead[held].max() <= 0.85
+    rest = held & (rate == 0.0)
+    assert np.ptp(p[rest, 0]) == 0.0 and np.all(v[rest] == 0.0) and np.abs(a[rest]).max() < 1e-9
+    # stopped from when the lead passed 0.6 m to the release
+    assert paced.stopped_s == 0.0 and rest.sum() * 0.01 > 4.0
+    # the chain rule: velocity and acceleration are the derivatives of what is flown
+    np.testing.assert_allclose(np.diff(p[:, 0]) / 0.01, 0.5 * (v[1:, 0] + v[:-1, 0]), atol=0.02)
+    np.testing.assert_allclose(v[1:, 0] - v[0, 0], np.cumsum(a[:-1, 0]) * 0.01, atol=0.03)
+    assert np.abs(np.diff(rate)).max() <= 2.0 * 0.01 + 1e-12  # the rate's slew limits
+    assert np.diff(rate).max() <= 1.0 * 0.01 + 1e-12
+    assert np.abs(a[:, 0]).max() <= 2.0 + 1e-9 and np.abs(v[:, 0]).max() <= 1.0 + 1e-9
+    # released, the vehicle catches up and the reference ends late by the time it stood
+    assert lead[t > 12.0].max() < 0.35 and paced.delay_s > 4.0
+    assert t[-1] == pytest.approx(ref.end_time_s + paced.delay_s, abs=0.011)
+
+
+def test_a_paced_reference_needs_a_stop_lead_beyond_its_lead() -> None:
+    ref = Reference(np.array([[0.0, 0.0], [1.0, 0.0]]))
+    with pytest.raises(ValueError, match="lead_m"):
+        PacedReference(ref, 0.6, 0.35)
+    with pytest.raises(ValueError, match="positive"):
+        PacedReference(ref, 0.35, 0.6, fall_per_s=0.0)
