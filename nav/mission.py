@@ -76,9 +76,9 @@ class MissionConfig:
     # long and one of 20 touched a block in a 0.8 m slot (docs/planning.md, "Session 24")
     max_yaw_lag_rad: float = 0.0
     # [m] a path's reference slows its clock while it leads the estimate by more than this
-    # horizontally, and stops it at pace_stop_lead_m (PacedReference): a vehicle the guard
-    # holds back is waited for, not chased. Over a whole office explore the lead stays below
-    # 0.32 m, so in normal flight the reference runs on mission time
+    # along its motion, and stops it at pace_stop_lead_m (PacedReference): a vehicle the
+    # guard holds back is waited for, not chased. Over a whole office explore the lead stays
+    # below 0.24 m, so in normal flight the reference runs on mission time
     pace_lead_m: float = 0.35
     pace_stop_lead_m: float = 0.6  # [m]
     # [s] a path whose clock has stood this long is given up: the task chooses again (the

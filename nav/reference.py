@@ -613,9 +613,11 @@ class PacedReference:
     a push) is waited for rather than chased.
 
     The reference is sampled at ``tau``, which runs at the rate ``s`` in [0, 1] of mission
-    time: ``s`` aims at 1 while the reference's horizontal position leads the estimate by at
-    most ``lead_m``, at 0 from ``stop_lead_m`` on (linear between), and moves toward that aim
-    at most ``fall_per_s`` down and ``rise_per_s`` up per second. The setpoint is the
+    time: ``s`` aims at 1 while the reference leads the estimate by at most ``lead_m`` along
+    its own horizontal direction of motion, at 0 from ``stop_lead_m`` on (linear between),
+    and moves toward that aim at most ``fall_per_s`` down and ``rise_per_s`` up per second.
+    The lead is taken along the motion: a vehicle ahead of its reference (an estimate that
+    jumped forward) or beside it is not waited for, which would draw it back. The setpoint is the
     reference's at ``tau`` with the chain rule applied: velocity ``r'(tau) s``, acceleration
     ``r''(tau) s^2 + r'(tau) ds/dt``, yaw rate ``psi'(tau) s``, stamped with mission time.
     Resuming at ``rise_per_s`` 1/s from a stop adds at most 1 m/s^2 at 1 m/s.
@@ -623,7 +625,7 @@ class PacedReference:
     Without it, the guard stopped the vehicle while the reference ran on; let go, the position
     loop flew at a setpoint half a metre ahead, on top of the reference's own 1 m/s of
     feed-forward, at up to 1.95 m/s (docs/planning.md, "Session 25"). While the vehicle keeps
-    within ``lead_m`` (the lead stays below 0.32 m over a whole office explore) ``tau`` is
+    within ``lead_m`` (the lead stays below 0.24 m over a whole office explore) ``tau`` is
     mission time exactly and the setpoints are the reference's own.
 
     Parameters
@@ -676,15 +678,25 @@ class PacedReference:
         dt = t - self._t
         if dt <= 0.0 or self.lead_m == math.inf:
             return
-        lead = self.reference.sample(self.clock(self._t)).position[:2] - position[:2]
         span = self.stop_lead_m - self.lead_m
-        aim = min(max((self.stop_lead_m - math.hypot(lead[0], lead[1])) / span, 0.0), 1.0)
+        aim = min(max((self.stop_lead_m - self.lead(position)) / span, 0.0), 1.0)
         step = min(max(aim - self.rate, -self.fall_per_s * dt), self.rise_per_s * dt)
         self.delay_s += (1.0 - self.rate) * dt  # the rate held since the last advance
         self.rate += step
         self.rate_change = step / dt
         self.stopped_s = self.stopped_s + dt if self.rate == 0.0 else 0.0
         self._t = t
+
+    def lead(self, position: np.ndarray) -> float:
+        """How far [m] the reference at the clock's last time is ahead of ``position`` (3,)
+        [m] along its horizontal direction of motion (0 where it does not move, as in a
+        pivot; negative behind)."""
+        sp = self.reference.sample(self.clock(self._t))
+        vx, vy = sp.velocity[0], sp.velocity[1]
+        speed = math.hypot(vx, vy)
+        if speed < 1e-6:
+            return 0.0
+        return ((sp.position[0] - position[0]) * vx + (sp.position[1] - position[1]) * vy) / speed
 
     def done(self, t: float) -> bool:
         """True once the clock at mission time ``t`` [s] is at or past the reference's end."""

@@ -317,6 +317,19 @@ def test_a_paced_reference_is_the_reference_while_the_vehicle_keeps_up() -> None
         assert (sp.yaw, sp.yaw_rate) == (own.yaw, own.yaw_rate)
 
 
+@pytest.mark.parametrize("offset", [(0.5, 0.0), (0.0, 0.5), (-0.3, 0.0)])
+def test_a_paced_reference_waits_only_for_a_vehicle_behind_it_beyond_the_lead(offset) -> None:
+    # a vehicle ahead of the reference, beside it, or behind within lead_m is not waited
+    # for: the clock is mission time, the setpoints the reference's
+    ref = Reference(np.array([[0.0, 0.0], [10.0, 0.0]]))
+    paced = PacedReference(ref, 0.35, 0.6)
+    for t in np.arange(0.0, ref.end_time_s, 0.01):
+        own = ref.sample(t)
+        paced.advance(t, own.position + [offset[0], offset[1], 0.0])
+        assert paced.rate == 1.0 and np.array_equal(paced.sample(t).position, own.position)
+    assert paced.delay_s == 0.0 and paced.done(ref.end_time_s)
+
+
 def test_a_paced_reference_waits_for_a_vehicle_held_back() -> None:
     # 10 m east at 1 m/s; the vehicle is held where it is from 4 s to 9 s
     ref = Reference(np.array([[0.0, 0.0], [10.0, 0.0]]))
