@@ -541,6 +541,8 @@ class Mission:
         self._last_t = 0.0
         self._hover_duration = 0.0  # [s] how long the current HOVER lasts
         self._last_replan_check = -math.inf
+        self.paced_ticks = 0  # ticks with the reference's clock slowed (PacedReference)
+        self.stalls = 0  # paths given up after their clock stood pace_stall_s
 
     # ------------------------------------------------------------------ public
     @property
@@ -652,10 +654,16 @@ class Mission:
                 self._start_landing(t, est)
             else:
                 return self._hold_setpoint(t)
-        if self._reference is not None:
-            self._reference.advance(t, est.position)
-        flying = self.mode in (Mode.FLY, Mode.RETURN_HOME) and self._reference is not None
-        if flying and (self._stalled() or self._replan_due(t, grid)):
+        ref = self._reference
+        if ref is not None:
+            ref.advance(t, est.position)
+            self.paced_ticks += ref.rate < 1.0
+        flying = self.mode in (Mode.FLY, Mode.RETURN_HOME) and ref is not None
+        # a clock stood pace_stall_s: the vehicle is held back from the path (by the guard,
+        # on a map that has the path clear)
+        stalled = flying and ref is not None and ref.stopped_s >= cfg.pace_stall_s
+        self.stalls += stalled
+        if flying and (stalled or self._replan_due(t, grid)):
             if self.mode == Mode.FLY:
                 self._reference = None  # blocked, held back, or the goal is stale: choose again
             else:
@@ -676,12 +684,6 @@ class Mission:
                 return self._rest(t, est)
         assert self._reference is not None
         return self._reference.sample(t)
-
-    def _stalled(self) -> bool:
-        """True when the reference's clock has stood ``pace_stall_s``: the vehicle is held
-        back from the path (by the guard, on a map that has the path clear)."""
-        assert self._reference is not None
-        return self._reference.stopped_s >= self.config.pace_stall_s
 
     def _replan_due(self, t: float, grid: OccupancyGrid | None) -> bool:
         """At ``replan_interval_s``: ask the task whether the remaining path still holds (the

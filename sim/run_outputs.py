@@ -42,6 +42,10 @@ def run_metrics(sim: Simulation, rec: RunRecord) -> dict[str, Any]:
         # [s] flight time with the setpoint moved by the proximity guard (nav.guard)
         "guard_s": round(sim.mission.guard.engaged_ticks / sim.rates.mission_hz, 2),
         "guard_events": [[round(v, 3) for v in e] for e in sim.mission.guard.events],
+        # [s] flight time with the reference waiting for the vehicle (nav.reference
+        # PacedReference), and the paths given up after it waited pace_stall_s
+        "paced_s": round(sim.mission.paced_ticks / sim.rates.mission_hz, 2),
+        "pace_stalls": int(sim.mission.stalls),
     }
     if airborne.sum() >= 2:
         idx = np.nonzero(airborne)[0]

@@ -399,3 +399,5 @@ def test_a_vehicle_held_back_is_waited_for_then_given_a_new_path() -> None:
     # the hold here), and stands pace_stall_s
     assert cfg.pace_stall_s + 0.55 < task.times[1] - held_at < cfg.pace_stall_s + 1.0
     np.testing.assert_allclose(task.starts[1][:2], [3.0, HOME[1]], atol=1e-9)
+    # the clock ran slow from a lead of 0.35 m (0.35 s after the hold at 1 m/s) on
+    assert m.stalls == 1 and 3.0 < m.paced_ticks * 0.01 < task.times[1] - held_at - 0.3
