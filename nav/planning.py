@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -45,6 +46,13 @@ MAX_MOTION_CHECKS = 200_000  # [-] motion checks after which a query without sol
 # [-] planner iterations (termination-condition polls) after which OMPL stops, solved or not:
 # through a narrow passage a uniform sampler's time to a first solution is heavy-tailed (docs)
 MAX_ITERATIONS = 5_000
+# [-] BIT* batches (of 100 samples each) after which OMPL stops, solved or not. A start in a
+# pocket the samples rarely reach gets a new batch at every iteration: 768 batches in 2000
+# iterations, and when a solution came, BIT*'s prune took each of the 77 000 samples out of
+# its GNAT nearest-neighbour tree one by one, rebuilding the tree as it went, for hours
+# (whole warehouse explore, docs/planning.md, "Session 25"). A whole office explore needs at
+# most 21
+MAX_BATCHES = 64
 _OMPL_SEEDED = False  # OMPL's process-wide seed has been set
 
 
@@ -662,6 +670,38 @@ class Planner:
                           max_iterations=self.max_iterations)  # fmt: skip
 
 
+@dataclass
+class _Budget:
+    """The termination condition of one OMPL query (:func:`ompl_solve`), counted in effort,
+    not wall time: the same query gives the same path on any machine under any load."""
+
+    effort: int  # motion checks after the first exact solution
+    max_checks: int  # motion checks without a solution
+    max_iterations: int  # polls (planner iterations)
+    max_batches: int  # batches of samples begun (BIT*)
+    checks: int = 0  # motion checks so far (the motion validator counts them)
+    polls: int = 0
+    first_solution_at: int = -1  # checks at the first exact solution (-1: none yet)
+
+    def spent(
+        self, best_cost: Callable[[], float] | None, batches: Callable[[], int] | None
+    ) -> bool:
+        """True when the query is to stop (polled by OMPL once per planner iteration), given
+        the planner's best cost so far (BIT* reports it before it publishes its solutions;
+        None: a planner without one counts its effort from the start) and the batches of
+        samples it has begun (None: a planner without batches)."""
+        self.polls += 1
+        if self.polls >= self.max_iterations:
+            return True
+        if batches is not None and batches() >= self.max_batches:
+            return True
+        if self.first_solution_at < 0:
+            if best_cost is None or math.isfinite(best_cost()):
+                self.first_solution_at = self.checks
+            return self.checks >= self.max_checks
+        return self.checks - self.first_solution_at >= self.effort
+
+
 def _make_planner(og, si, algorithm: str):  # noqa: ANN001, ANN202 (OMPL types)
     if algorithm == "bitstar":
         return og.BITstar(si)
@@ -684,6 +724,7 @@ def ompl_solve(
     seed: int | None = None,
     max_checks: int = MAX_MOTION_CHECKS,
     max_iterations: int = MAX_ITERATIONS,
+    max_batches: int = MAX_BATCHES,
 ) -> np.ndarray | None:
     """One OMPL query from grid point ``gs`` to ``gg`` (2,) [cells].
 
@@ -698,6 +739,8 @@ def ompl_solve(
     stops after ``max_iterations`` polls of its termination condition (one per planner
     iteration, motion check or not), which bounds the time of a query whose first solution
     hides behind a narrow passage; the best exact solution by then, if any, is returned.
+    BIT* stops, too, once it has begun ``max_batches`` batches of samples (the samples it
+    would have to prune otherwise grow without bound, and its prune is quadratic in them).
 
     Returns
     -------
@@ -729,11 +772,11 @@ def ompl_solve(
     seg_free = cspace.segment_is_free
     ss.setStateValidityChecker(lambda s: point_free(s[0], s[1]))
 
-    checks = [0]  # motion checks so far: the planner's effort
+    budget = _Budget(effort, max_checks, max_iterations, max_batches)
 
     class _SegmentValidator(ob.MotionValidator):
         def checkMotion(self, a, b) -> bool:  # noqa: ANN001, N802 (OMPL API)
-            checks[0] += 1
+            budget.checks += 1
             return seg_free(a[0], a[1], b[0], b[1])
 
     validator = _SegmentValidator(si)
@@ -751,25 +794,9 @@ def ompl_solve(
         planner.setRange(0.1 * math.hypot(cspace.width, cspace.height))
     ss.setPlanner(planner)
     ss.setup()
-    # BIT* publishes its solutions only when it returns, but reports its best cost meanwhile;
-    # planners without bestCost() count their effort from the start
-    best_cost = getattr(planner, "bestCost", None)
-    first_solution_at = [-1]
-    polls = [0]
-
-    def spent() -> bool:
-        # effort, not wall time: the same query gives the same path on any machine and load
-        polls[0] += 1
-        if polls[0] >= max_iterations:
-            return True
-        n = checks[0]
-        if first_solution_at[0] < 0:
-            if best_cost is None or math.isfinite(best_cost().value()):
-                first_solution_at[0] = n
-            return n >= max_checks
-        return n - first_solution_at[0] >= effort
-
-    ptc = ob.PlannerTerminationCondition(spent)
+    best_cost = (lambda: planner.bestCost().value()) if hasattr(planner, "bestCost") else None
+    batches = getattr(planner, "numBatches", None)
+    ptc = ob.PlannerTerminationCondition(lambda: budget.spent(best_cost, batches))
     ss.solve(ptc)
     del ptc
     if not ss.haveExactSolutionPath():

@@ -11,9 +11,11 @@ import pytest
 from maps.errors import MissionError
 from maps.grid import OccupancyGrid
 from nav.planning import (
+    MAX_BATCHES,
     ConfigurationSpace,
     Planner,
     UnreachableGoalError,
+    _Budget,
     grid_shortest_path,
     path_length,
     window_cspace,
@@ -158,6 +160,35 @@ def test_a_query_out_of_iterations_returns_the_grid_path() -> None:
     # (the exact cell walk: this path runs through a cell corner, which dense sampling, whose
     # sample on the corner falls in the diagonal cell, would call blocked)
     assert not starved.path_is_blocked(res.path_xy)
+
+
+def _polls_until_spent(budget: _Budget, checks_per_poll: int, batch_every: int,
+                       solved_at_poll: int) -> int:  # fmt: skip
+    """Poll ``budget`` as a planner would: ``checks_per_poll`` motion checks per iteration, a
+    new batch every ``batch_every`` iterations, the best cost finite from ``solved_at_poll``;
+    the iterations until it is spent."""
+    state = {"batches": 0, "polls": 0}
+    batches = lambda: state["batches"]  # noqa: E731
+    best_cost = lambda: 1.0 if state["polls"] >= solved_at_poll else math.inf  # noqa: E731
+    while not budget.spent(best_cost, batches):
+        state["polls"] += 1
+        budget.checks += checks_per_poll
+        state["batches"] += state["polls"] % batch_every == 0
+    return state["polls"]
+
+
+def test_a_query_is_spent_by_effort_checks_iterations_or_batches() -> None:
+    never = 10**9
+    # effort: 500 checks after the first solution (found at poll 100, 2 checks a poll)
+    assert _polls_until_spent(_Budget(500, never, never, never), 2, never, 100) == 350
+    # no solution: 1000 checks, or 5000 iterations without a check
+    assert _polls_until_spent(_Budget(500, 1000, never, never), 2, never, never) == 500
+    assert _polls_until_spent(_Budget(500, never, 5000, never), 0, never, never) == 4999
+    # a new batch at every iteration and hardly a check (a start in a pocket the samples
+    # rarely reach, whole warehouse explore): BIT* stops at MAX_BATCHES, before its samples
+    # grow past what its prune can take out
+    polls = _polls_until_spent(_Budget(500, never, 5000, MAX_BATCHES), 0, 1, never)
+    assert polls == MAX_BATCHES
 
 
 @pytest.mark.parametrize(
