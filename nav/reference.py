@@ -617,16 +617,17 @@ class PacedReference:
     its own horizontal direction of motion, at 0 from ``stop_lead_m`` on (linear between),
     and moves toward that aim at most ``fall_per_s`` down and ``rise_per_s`` up per second.
     The lead is taken along the motion: a vehicle ahead of its reference (an estimate that
-    jumped forward) or beside it is not waited for, which would draw it back. The setpoint is the
-    reference's at ``tau`` with the chain rule applied: velocity ``r'(tau) s``, acceleration
-    ``r''(tau) s^2 + r'(tau) ds/dt``, yaw rate ``psi'(tau) s``, stamped with mission time.
+    jumped forward) or beside it is not waited for, which would draw it back. The setpoint
+    is the reference's at ``tau`` with the chain rule applied: velocity ``r'(tau) s``,
+    acceleration ``r''(tau) s^2 + r'(tau) ds/dt``, yaw rate ``psi'(tau) s``, stamped with
+    mission time.
     Resuming at ``rise_per_s`` 1/s from a stop adds at most 1 m/s^2 at 1 m/s.
 
-    Without it, the guard stopped the vehicle while the reference ran on; let go, the position
-    loop flew at a setpoint half a metre ahead, on top of the reference's own 1 m/s of
-    feed-forward, at up to 1.95 m/s (docs/planning.md, "Session 25"). While the vehicle keeps
-    within ``lead_m`` (the lead stays below 0.24 m over a whole office explore) ``tau`` is
-    mission time exactly and the setpoints are the reference's own.
+    Without it, a vehicle held back (the guard braking it) or put behind its reference by a
+    pose correction chased a setpoint running on at 1 m/s: at up to 1.94 m/s in whole
+    warehouse explores, with 0.6-0.7 m of lead (docs/planning.md, "Session 25"). While the
+    vehicle keeps within ``lead_m`` (the lead stays below 0.24 m over a whole office
+    explore) ``tau`` is mission time exactly and the setpoints are the reference's own.
 
     Parameters
     ----------
