@@ -662,6 +662,9 @@ class PacedReference:
         self.delay_s = 0.0  # [s] t - tau: how far the clock is behind mission time
         self.stopped_s = 0.0  # [s] how long the clock has been stopped
         self._t = reference.start_time_s  # [s] mission time of the last advance
+        # (tau [s], the reference's setpoint there) of the last sample: the next advance
+        # takes its lead from it rather than sampling the same tau again
+        self._last: tuple[float, Setpoint] | None = None
 
     @property
     def points(self) -> np.ndarray:
@@ -692,7 +695,7 @@ class PacedReference:
         """How far [m] the reference at the clock's last time is ahead of ``position`` (3,)
         [m] along its horizontal direction of motion (0 where it does not move, as in a
         pivot; negative behind)."""
-        sp = self.reference.sample(self.clock(self._t))
+        sp = self._at(self.clock(self._t))
         vx, vy = sp.velocity[0], sp.velocity[1]
         speed = math.hypot(vx, vy)
         if speed < 1e-6:
@@ -705,13 +708,20 @@ class PacedReference:
 
     def sample(self, t: float) -> Setpoint:
         """The setpoint at mission time ``t`` [s] (class docstring)."""
-        sp = self.reference.sample(self.clock(t))
+        tau = self.clock(t)
+        sp = self._at(tau)
+        self._last = (tau, sp)
         s, ds = self.rate, self.rate_change
         if s == 1.0 and ds == 0.0:
             return Setpoint(t, sp.position, sp.velocity, sp.acceleration, sp.yaw, sp.yaw_rate)
         vel = sp.velocity * s
         acc = sp.acceleration * (s * s) + sp.velocity * ds
         return Setpoint(t, sp.position, vel, acc, sp.yaw, sp.yaw_rate * s)
+
+    def _at(self, tau: float) -> Setpoint:
+        """The reference's own setpoint at ``tau`` [s] (the last sample's when it was there)."""
+        last = self._last
+        return last[1] if last is not None and last[0] == tau else self.reference.sample(tau)
 
     def final(self) -> Setpoint:
         """The rest at the last waypoint and heading (stamped with the reference's end)."""
