@@ -739,8 +739,9 @@ def ompl_solve(
     stops after ``max_iterations`` polls of its termination condition (one per planner
     iteration, motion check or not), which bounds the time of a query whose first solution
     hides behind a narrow passage; the best exact solution by then, if any, is returned.
-    BIT* stops, too, once it has begun ``max_batches`` batches of samples (the samples it
-    would have to prune otherwise grow without bound, and its prune is quadratic in them).
+    BIT* stops, too, once it has begun ``max_batches`` batches of samples: otherwise the
+    samples grow without bound, and its prune, inside one iteration, takes them out of its
+    nearest-neighbour tree one at a time.
 
     Returns
     -------
