@@ -84,6 +84,11 @@ class MissionConfig:
     # [s] a path whose clock has stood this long is given up: the task chooses again (the
     # way home is planned again) from where the vehicle is
     pace_stall_s: float = 3.0
+    # [s] a path's horizontal acceleration feed-forward leads its reference by this, the
+    # attitude loop's lag (PacedReference). On the office main job, 0 / 0.15 / 0.25 / 0.35 s
+    # gave a velocity tracking error of 0.176 / 0.103 / 0.089 / 0.095 m/s RMS and 28.7 /
+    # 14.2 / 1.8 / 0.5 s above 1.1 m/s (docs/planning.md, "Session 26")
+    accel_lead_s: float = 0.25
     touchdown_height_m: float = 0.06  # [m] above the resting height: counts as landed
     return_home: bool = False  # fly back to the start when the task is exhausted
     low_battery_fraction: float = 0.25  # [-] remaining charge that triggers return home
@@ -840,7 +845,9 @@ class Mission:
             hold_first_yaw=via is not None and off > cfg.braking_max_yaw_offset_rad,
             max_yaw_lag_rad=cfg.max_yaw_lag_rad,
         )
-        self._reference = PacedReference(reference, cfg.pace_lead_m, cfg.pace_stop_lead_m)
+        self._reference = PacedReference(
+            reference, cfg.pace_lead_m, cfg.pace_stop_lead_m, accel_lead_s=cfg.accel_lead_s
+        )
 
     def _hover(self, t: float, est: StateEstimate, duration_s: float) -> None:
         """Hover for ``duration_s`` [s], then land: at the end of the current reference (the

@@ -623,6 +623,13 @@ class PacedReference:
     mission time.
     Resuming at ``rise_per_s`` 1/s from a stop adds at most 1 m/s^2 at 1 m/s.
 
+    The horizontal acceleration feed-forward may lead the rest of the setpoint by
+    ``accel_lead_s`` of mission time (the reference's at ``tau + accel_lead_s s``): the
+    position loop commands a tilt, which the attitude loop reaches about 0.2 s later, so a
+    vehicle given each acceleration only when the reference has it falls behind at every
+    change of acceleration and catches up with a lurch (docs/planning.md, "Session 26").
+    The vertical feed-forward is not led: thrust answers within the motors' lag.
+
     Without it, a vehicle held back (the guard braking it) or put behind its reference by a
     pose correction chased a setpoint running on at 1 m/s: at up to 1.94 m/s in whole
     warehouse explores, with 0.6-0.7 m of lead (docs/planning.md, "Session 25"). While the
@@ -638,6 +645,8 @@ class PacedReference:
         the clock is mission time).
     fall_per_s, rise_per_s
         Largest change of the rate [1/s] downward and upward.
+    accel_lead_s
+        How far [s] the horizontal acceleration feed-forward leads (0: not at all).
     """
 
     def __init__(
@@ -647,16 +656,20 @@ class PacedReference:
         stop_lead_m: float = math.inf,
         fall_per_s: float = 2.0,
         rise_per_s: float = 1.0,
+        accel_lead_s: float = 0.0,
     ) -> None:
         if not 0.0 < lead_m < stop_lead_m and not lead_m == stop_lead_m == math.inf:
             raise ValueError(f"need 0 < lead_m < stop_lead_m, got {lead_m}, {stop_lead_m}")
         if not (fall_per_s > 0.0 and rise_per_s > 0.0):
             raise ValueError("fall_per_s and rise_per_s must be positive")
+        if not 0.0 <= accel_lead_s < math.inf:
+            raise ValueError(f"accel_lead_s must be finite and not negative, got {accel_lead_s}")
         self.reference = reference
         self.lead_m = float(lead_m)
         self.stop_lead_m = float(stop_lead_m)
         self.fall_per_s = float(fall_per_s)
         self.rise_per_s = float(rise_per_s)
+        self.accel_lead_s = float(accel_lead_s)
         self.rate = 1.0  # [-] d tau / dt
         self.rate_change = 0.0  # [1/s] d rate / dt over the last advance
         self.delay_s = 0.0  # [s] t - tau: how far the clock is behind mission time
@@ -712,10 +725,14 @@ class PacedReference:
         sp = self._at(tau)
         self._last = (tau, sp)
         s, ds = self.rate, self.rate_change
+        acc = sp.acceleration
+        if self.accel_lead_s > 0.0:
+            acc = acc.copy()
+            acc[:2] = self.reference.sample(tau + self.accel_lead_s * s).acceleration[:2]
         if s == 1.0 and ds == 0.0:
-            return Setpoint(t, sp.position, sp.velocity, sp.acceleration, sp.yaw, sp.yaw_rate)
+            return Setpoint(t, sp.position, sp.velocity, acc, sp.yaw, sp.yaw_rate)
         vel = sp.velocity * s
-        acc = sp.acceleration * (s * s) + sp.velocity * ds
+        acc = acc * (s * s) + sp.velocity * ds
         return Setpoint(t, sp.position, vel, acc, sp.yaw, sp.yaw_rate * s)
 
     def _at(self, tau: float) -> Setpoint:

@@ -366,3 +366,55 @@ def test_a_paced_reference_needs_a_stop_lead_beyond_its_lead() -> None:
         PacedReference(ref, 0.6, 0.35)
     with pytest.raises(ValueError, match="positive"):
         PacedReference(ref, 0.35, 0.6, fall_per_s=0.0)
+
+
+def test_a_paced_reference_leads_only_its_horizontal_acceleration() -> None:
+    ref = Reference(PATH, altitude_m=1.2)
+    paced = PacedReference(ref, 0.35, 0.6, accel_lead_s=0.25)
+    for t in np.arange(0.0, ref.end_time_s, 0.01):
+        own, ahead = ref.sample(t), ref.sample(t + 0.25)
+        paced.advance(t, own.position)
+        sp = paced.sample(t)
+        assert np.array_equal(sp.position, own.position)
+        assert np.array_equal(sp.velocity, own.velocity)
+        assert np.array_equal(sp.acceleration[:2], ahead.acceleration[:2])
+        assert sp.acceleration[2] == own.acceleration[2]
+        assert (sp.yaw, sp.yaw_rate) == (own.yaw, own.yaw_rate)
+    with pytest.raises(ValueError, match="accel_lead_s"):
+        PacedReference(ref, accel_lead_s=-0.1)
+
+
+def _tracking(accel_lead_s: float) -> tuple[float, float]:
+    """(RMS velocity error [m/s], top speed [m/s]) of the default vehicle and flight
+    controller, on its true state, flying an L (4 m east, 3 m north) at 1 m/s and 1 m/s^2."""
+    from control.attitude import euler_from_quaternion
+    from control.flight_controller import FlightController, setpoint_tuple
+    from sim.flight_ticks import fly
+    from sim.profiles import default_profile
+    from sim.vehicle import Vehicle
+
+    prof = default_profile()
+    veh = Vehicle(prof, position=(0.0, 0.0, 1.0), floor_z=None,
+                  rotor_speeds=(prof.hover_rotor_speed_rad_s,) * 4)  # fmt: skip
+    ctl = FlightController(prof.nominal())
+    ref = Reference(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]]), altitude_m=1.0)
+    paced = PacedReference(ref, accel_lead_s=accel_lead_s)
+    errors, speeds = [], []
+    for k in range(int((ref.end_time_s + 2.0) * 100)):  # the position loop's 100 Hz
+        t = k * 0.01
+        x = veh.state_tuple
+        state = (*x[0:6], *euler_from_quaternion(x[6], x[7], x[8], x[9]), *x[10:13])
+        own = ref.sample(t)
+        errors.append(math.dist(x[3:5], own.velocity[:2]))
+        speeds.append(math.hypot(x[3], x[4]))
+        fly(ctl, veh, state, setpoint_tuple(paced.sample(t)), 10)
+    return float(np.sqrt(np.mean(np.square(errors)))), max(speeds)
+
+
+def test_a_led_acceleration_feed_forward_follows_the_reference_closer() -> None:
+    # given each acceleration only when the reference has it, the vehicle's tilt comes
+    # ~0.2 s late: it falls behind at each change and overshoots the speed to catch up
+    late_error, late_top = _tracking(0.0)
+    error, top = _tracking(0.25)
+    # (0.149 m/s RMS and 1.32 m/s at the top without the lead, 0.051 and 1.11 with it)
+    assert error < 0.5 * late_error and top < late_top - 0.15
