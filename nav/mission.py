@@ -84,6 +84,12 @@ class MissionConfig:
     # [s] a path whose clock has stood this long is given up: the task chooses again (the
     # way home is planned again) from where the vehicle is
     pace_stall_s: float = 3.0
+    # [m] the estimate moved this much farther in one tick than its velocity carried it (a
+    # pose correction): the path is given up and the task chooses again from the new
+    # estimate, as when it is blocked. Kept, the path is a step for the position loop, which
+    # overshoots it: 0.16 m past a guarded setpoint after a 0.32 m correction, into a rack
+    # (docs/planning.md, "Session 26"). Over a whole office explore the most is 4 mm
+    replan_jump_m: float = 0.10
     # [s] a path's horizontal acceleration feed-forward leads its reference by this, the
     # attitude loop's lag (PacedReference). On the office main job, 0 / 0.15 / 0.25 / 0.35 s
     # gave a velocity tracking error of 0.176 / 0.103 / 0.089 / 0.095 m/s RMS and 28.7 /
@@ -548,6 +554,9 @@ class Mission:
         self._last_replan_check = -math.inf
         self.paced_ticks = 0  # ticks with the reference's clock slowed (PacedReference)
         self.stalls = 0  # paths given up after their clock stood pace_stall_s
+        self.jumps = 0  # paths given up after the estimate jumped replan_jump_m
+        # (t [s], horizontal position (2,) [m], velocity (2,) [m/s]) of the last estimate
+        self._last_estimate: tuple[float, np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ public
     @property
@@ -652,6 +661,7 @@ class Mission:
     def _step(self, t: float, est: StateEstimate, grid: OccupancyGrid | None) -> Setpoint:
         """One tick of the airborne modes."""
         cfg = self.config
+        jumped = self._estimate_jumped(t, est)
         if self.mode == Mode.MANUAL:
             return self._manual_setpoint(t, est)
         if self.mode == Mode.HOVER:
@@ -668,11 +678,14 @@ class Mission:
         # on a map that has the path clear)
         stalled = flying and ref is not None and ref.stopped_s >= cfg.pace_stall_s
         self.stalls += stalled
-        if flying and (stalled or self._replan_due(t, grid)):
+        jumped = flying and jumped
+        self.jumps += jumped
+        if flying and (stalled or jumped or self._replan_due(t, grid)):
             if self.mode == Mode.FLY:
-                self._reference = None  # blocked, held back, or the goal is stale: choose again
+                # blocked, held back, a jump of the estimate, or the goal is stale: choose again
+                self._reference = None
             else:
-                self._go_home(t, est)  # the way home is blocked or held back: plan it again
+                self._go_home(t, est)  # the same on the way home: plan it again
         elif flying and self.mode == Mode.FLY:
             self._pass_through(t, est, grid)
         if self.mode in (Mode.TAKEOFF, Mode.FLY, Mode.RETURN_HOME) and (
@@ -689,6 +702,17 @@ class Mission:
                 return self._rest(t, est)
         assert self._reference is not None
         return self._reference.sample(t)
+
+    def _estimate_jumped(self, t: float, est: StateEstimate) -> bool:
+        """True when the estimate's horizontal position is more than ``replan_jump_m`` from
+        where the last one's velocity carried it (a pose correction); remembers ``est``."""
+        last = self._last_estimate
+        self._last_estimate = (t, est.position[:2].copy(), est.velocity[:2].copy())
+        if last is None:
+            return False
+        t0, p0, v0 = last
+        dx, dy = est.position[:2] - p0 - v0 * (t - t0)
+        return math.hypot(dx, dy) > self.config.replan_jump_m
 
     def _replan_due(self, t: float, grid: OccupancyGrid | None) -> bool:
         """At ``replan_interval_s``: ask the task whether the remaining path still holds (the

@@ -46,6 +46,8 @@ def run_metrics(sim: Simulation, rec: RunRecord) -> dict[str, Any]:
         # PacedReference), and the paths given up after it waited pace_stall_s
         "paced_s": round(sim.mission.paced_ticks / sim.rates.mission_hz, 2),
         "pace_stalls": int(sim.mission.stalls),
+        # paths given up after a jump of the estimate (MissionConfig.replan_jump_m)
+        "pose_jumps": int(sim.mission.jumps),
     }
     if airborne.sum() >= 2:
         idx = np.nonzero(airborne)[0]

@@ -401,3 +401,34 @@ def test_a_vehicle_held_back_is_waited_for_then_given_a_new_path() -> None:
     np.testing.assert_allclose(task.starts[1][:2], [3.0, HOME[1]], atol=1e-9)
     # the clock ran slow from a lead of 0.35 m (0.35 s after the hold at 1 m/s) on
     assert m.stalls == 1 and 3.0 < m.paced_ticks * 0.01 < task.times[1] - held_at - 0.3
+
+
+def _fly_through_a_jump(cfg: MissionConfig):  # noqa: ANN202
+    """Fly east with a perfect follower whose estimate jumps 0.3 m north at x = 3 m; (task,
+    mission, largest gap between setpoint and estimate [m], time of the jump [s])."""
+    clock = [0.0]
+    task = _EastTo8(clock)
+    m = Mission(task, cfg)
+    pos, t, offset, gap, jumped_at = HOME.copy(), 0.0, np.zeros(3), 0.0, math.nan
+    while len(task.times) < 2 and t < 9.0:  # the jump comes at 6.8 s, x = 8 m after 11 s
+        clock[0] = t
+        if pos[0] > 3.0 and not offset.any():
+            offset[1], jumped_at = 0.3, t
+        out = m.update(t, _estimate(t, pos + offset))
+        if m.mode == Mode.FLY:
+            gap = max(gap, float(np.linalg.norm(out.setpoint.position - (pos + offset))))
+        pos = out.setpoint.position - offset if out.armed else pos
+        t += 0.01
+    return task, m, gap, jumped_at
+
+
+def test_a_jump_of_the_estimate_gives_a_new_path_from_where_it_now_is() -> None:
+    # a pose correction moves the estimate 0.3 m north in one tick while flying east at
+    # 1 m/s: the task is asked again from the new estimate, whose setpoints are no step away
+    task, m, gap, jumped_at = _fly_through_a_jump(MissionConfig())
+    assert len(task.times) == 2 and task.times[1] == jumped_at and m.jumps == 1
+    np.testing.assert_allclose(task.starts[1][:2], [3.0, HOME[1] + 0.3], atol=0.02)
+    assert gap < 0.05
+    # kept, the path is 0.3 m from the estimate: a step for the position loop
+    task, m, gap, _ = _fly_through_a_jump(MissionConfig(replan_jump_m=math.inf))
+    assert len(task.times) == 1 and m.jumps == 0 and gap > 0.29
