@@ -88,7 +88,8 @@ class MissionConfig:
     # pose correction): the path is given up and the task chooses again from the new
     # estimate, as when it is blocked. Kept, the path is a step for the position loop, which
     # overshoots it: 0.16 m past a guarded setpoint after a 0.32 m correction, into a rack
-    # (docs/planning.md, "Session 26"). Over a whole office explore the most is 4 mm
+    # (docs/planning.md, "Session 26"). In 20 whole office explores the estimate's 20 Hz
+    # second difference stays below 13 mm: the rule is for the warehouse's corrections
     replan_jump_m: float = 0.10
     # [s] a path's horizontal acceleration feed-forward leads its reference by this, the
     # attitude loop's lag (PacedReference). On the office main job, 0 / 0.15 / 0.25 / 0.35 s
