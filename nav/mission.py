@@ -556,8 +556,8 @@ class Mission:
         self.paced_ticks = 0  # ticks with the reference's clock slowed (PacedReference)
         self.stalls = 0  # paths given up after their clock stood pace_stall_s
         self.jumps = 0  # paths given up after the estimate jumped replan_jump_m
-        # (t [s], horizontal position (2,) [m], velocity (2,) [m/s]) of the last estimate
-        self._last_estimate: tuple[float, np.ndarray, np.ndarray] | None = None
+        # (t [s], x, y [m], vx, vy [m/s]) of the last estimate, horizontal, in W
+        self._last_estimate: tuple[float, float, float, float, float] | None = None
 
     # ------------------------------------------------------------------ public
     @property
@@ -679,8 +679,7 @@ class Mission:
         # on a map that has the path clear)
         stalled = flying and ref is not None and ref.stopped_s >= cfg.pace_stall_s
         self.stalls += stalled
-        jumped = flying and jumped
-        self.jumps += jumped
+        self.jumps += flying and jumped
         if flying and (stalled or jumped or self._replan_due(t, grid)):
             if self.mode == Mode.FLY:
                 # blocked, held back, a jump of the estimate, or the goal is stale: choose again
@@ -707,13 +706,14 @@ class Mission:
     def _estimate_jumped(self, t: float, est: StateEstimate) -> bool:
         """True when the estimate's horizontal position is more than ``replan_jump_m`` from
         where the last one's velocity carried it (a pose correction); remembers ``est``."""
-        last = self._last_estimate
-        self._last_estimate = (t, est.position[:2].copy(), est.velocity[:2].copy())
+        x, y = float(est.position[0]), float(est.position[1])
+        vx, vy = float(est.velocity[0]), float(est.velocity[1])
+        last, self._last_estimate = self._last_estimate, (t, x, y, vx, vy)
         if last is None:
             return False
-        t0, p0, v0 = last
-        dx, dy = est.position[:2] - p0 - v0 * (t - t0)
-        return math.hypot(dx, dy) > self.config.replan_jump_m
+        t0, x0, y0, vx0, vy0 = last
+        dt = t - t0
+        return math.hypot(x - x0 - vx0 * dt, y - y0 - vy0 * dt) > self.config.replan_jump_m
 
     def _replan_due(self, t: float, grid: OccupancyGrid | None) -> bool:
         """At ``replan_interval_s``: ask the task whether the remaining path still holds (the

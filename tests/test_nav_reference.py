@@ -387,8 +387,7 @@ def test_a_paced_reference_leads_only_its_horizontal_acceleration() -> None:
 def _tracking(accel_lead_s: float) -> tuple[float, float]:
     """(RMS velocity error [m/s], top speed [m/s]) of the default vehicle and flight
     controller, on its true state, flying an L (4 m east, 3 m north) at 1 m/s and 1 m/s^2."""
-    from control.attitude import euler_from_quaternion
-    from control.flight_controller import FlightController, setpoint_tuple
+    from control.flight_controller import FlightController, euler_state, setpoint_tuple
     from sim.flight_ticks import fly
     from sim.profiles import default_profile
     from sim.vehicle import Vehicle
@@ -403,7 +402,7 @@ def _tracking(accel_lead_s: float) -> tuple[float, float]:
     for k in range(int((ref.end_time_s + 2.0) * 100)):  # the position loop's 100 Hz
         t = k * 0.01
         x = veh.state_tuple
-        state = (*x[0:6], *euler_from_quaternion(x[6], x[7], x[8], x[9]), *x[10:13])
+        state = euler_state(x[0:3], x[3:6], x[6:10], x[10:13])
         own = ref.sample(t)
         errors.append(math.dist(x[3:5], own.velocity[:2]))
         speeds.append(math.hypot(x[3], x[4]))
