@@ -64,7 +64,10 @@ class MissionConfig:
     # [m/s] above it a new path starts where the vehicle can stop (Mission._path_start); a
     # stop from below it overshoots a few centimetres (0.5 m/s: 6 cm)
     moving_speed_mps: float = 0.5
-    min_braking_line_m: float = 0.05  # [m] a shorter braking line (free space ends) is none
+    # [m/s^2] a braking line is never shorter than the stop at this deceleration (the
+    # guard's brake_mps2): the vehicle flies that far whatever the map says, and a new path
+    # started short of it is a step back that the position loop flies as a reversal
+    hard_brake_mps2: float = 1.5
     # [rad] moving within this of the heading, the yaw turns along the braking line and the
     # path may go on without a stop (the shortest line, 0.125 m from 0.5 m/s in 0.5 s, turns
     # 7 deg at 2 rad/s^2); further off, the line is flown at the current yaw and ends at rest
@@ -371,6 +374,8 @@ class ExploreTask(_PlanningTask):
         self.max_attempts = 8  # frontiers tried per decision before giving up on the rest
         self.pass_through_m = 1.5  # [m] choose the goal after this far before a goal (0: off)
         self.pass_max_turn_rad = math.pi / 3.0  # [rad] sharper turns at a goal stop there
+        # [m] farther than this before the path's start (on its braking line), not yet
+        self.pass_start_m = 0.05
         self._path: np.ndarray | None = None  # (n, 2) last path given [m]
         self._pass_asked: Frontier | None = None  # the goal the one after it was sought for
         self._passed: list[np.ndarray] = []  # (2,) goals flown through without stopping [m]
@@ -410,7 +415,17 @@ class ExploreTask(_PlanningTask):
         between the line from the vehicle to the goal and the way out (the path's first
         point 0.5 m from the goal): the vehicle then stops at the goal and chooses again.
         The goal after it is the explorer's choice from the current goal with the direction
-        of the way in, the current goal skipped; given a path, it becomes the goal."""
+        of the way in, the current goal skipped; given a path, it becomes the goal.
+
+        The mission then flies the straight line from the vehicle to the goal, so it is not
+        asked yet while the vehicle is more than ``pass_start_m`` before the path's start
+        (on the braking line of a path just planned) or while that line crosses the blocked
+        space of the path check (:meth:`path_blocked`'s margin). Measured cause: a replan's
+        path (a braking line, then a dog-leg to a goal 1.1 m away, its vertices up to 0.41 m
+        off the line) was replaced at the next tick by the line, 62 deg off the motion; the
+        reference began with a pivot from rest while the vehicle flew on at 0.77 m/s, and it
+        came back into a rack (whole warehouse explore, nearest seed 2, docs/planning.md,
+        "Session 27")."""
         goal, path = self.goal, self._path
         if grid is None or goal is None or path is None or len(path) < 2:
             return None
@@ -423,6 +438,12 @@ class ExploreTask(_PlanningTask):
         seg = np.hypot(*(path[1:] - path[:-1]).T)
         if (1.0 - frac) * seg[k] + seg[k + 1 :].sum() > self.pass_through_m:
             return None  # farther along the path than that
+        start_gap = math.hypot(position[0] - path[0, 0], position[1] - path[0, 1])
+        if k == 0 and frac == 0.0 and start_gap > self.pass_start_m:
+            return None  # on the braking line before the path's start: asked again later
+        line = np.array([position[:2], end])
+        if self._crosses_blocked(line, grid, self._check_margin(), home=False):
+            return None  # the line cuts the path's corners through blocked space: later
         self._pass_asked = goal
         way_in = end - position[:2]
         way_in = way_in / max(float(np.hypot(*way_in)), 1e-6)
@@ -815,18 +836,27 @@ class Mission:
         """(3,) [m] where the vehicle comes to rest from its horizontal velocity at
         ``max_accel_mps2`` along a straight line, or where that line leaves the free space
         (the task's ``free_distance``: the reference then brakes harder, from a lower start
-        speed); None below ``moving_speed_mps`` or when less than ``min_braking_line_m`` is
-        free."""
+        speed), but never nearer than the stop at ``hard_brake_mps2``; None below
+        ``moving_speed_mps``, or with no room and no floor.
+
+        The floor because the vehicle flies its stop whatever the map says. A path started
+        short of it (the estimate 0.3-0.6 m off in a warehouse aisle, so the map put the
+        vehicle in a rack's margin and left no room) began from rest at the estimate while
+        the vehicle went on at 1 m/s: it stopped 0.36 m past, flew back at 0.73 m/s and
+        overshot into the rack (docs/planning.md, "Session 27"). Along the floor's line the
+        guard, not the map, keeps the vehicle off walls."""
         v = est.velocity[:2]
         speed = math.hypot(v[0], v[1])
-        if speed < self.config.moving_speed_mps:
+        cfg = self.config
+        if speed < cfg.moving_speed_mps:
             return None
         p = est.position.copy()
-        stop = speed / (2.0 * self.config.max_accel_mps2)  # [s]: v * stop is the distance
+        stop = speed / (2.0 * cfg.max_accel_mps2)  # [s]: v * stop is the distance
         room = getattr(self.task, "free_distance", None)
         if room is not None:  # never into blocked space: a shorter line brakes harder
-            stop = room(p[:2], p[:2] + v * stop) / speed
-        if stop * speed < self.config.min_braking_line_m:
+            floor = speed / (2.0 * cfg.hard_brake_mps2)
+            stop = max(room(p[:2], p[:2] + v * stop) / speed, floor)
+        if stop <= 0.0:  # no room, and no floor (hard_brake_mps2 inf): from where it is
             return None
         p[:2] += v * stop
         return p

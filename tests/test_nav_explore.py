@@ -375,6 +375,35 @@ def test_approaching_a_goal_the_task_chooses_the_next_one_straight_ahead() -> No
     assert task.travel_direction(np.array([6.5, 2.05]))[0] > 0.9  # still eastward
 
 
+def test_the_next_goal_waits_while_the_vehicle_is_before_its_paths_start() -> None:
+    from sim.mission_run import explore_task
+
+    grid = corridor_with_two_doors()
+    task = explore_task()
+    path = task.next_path(np.array([5.9, 2.5, 1.0]), grid)  # planned from a braking point
+    assert path is not None and abs(path[-1, 0] - 7.0) < 0.5  # the south door, ~1.3 m on
+    # the vehicle still on its braking line, 0.41 m before the path's start: not yet
+    before = np.array([6.0, 2.9, 1.0])
+    assert task.path_after_goal(before, grid) is None
+    assert task.decisions == 1  # not asked: asked again once the vehicle is on the path
+    task.pass_start_m, task.pass_max_turn_rad = 0.5, math.pi / 2.0
+    assert task.path_after_goal(before, grid) is not None and task.decisions == 2
+
+
+def test_the_next_goal_waits_while_the_line_to_the_goal_cuts_through_the_wall() -> None:
+    from sim.mission_run import explore_task
+
+    grid = corridor_with_two_doors()
+    task = explore_task()
+    path = task.next_path(np.array([5.7, 2.0, 1.0]), grid)  # along the wall to its door
+    assert path is not None and len(path) >= 3 and abs(path[-1, 0] - 7.0) < 0.5
+    # at the start, the straight line to the door's goal cuts the door jamb's margin
+    assert task.path_after_goal(np.array([5.7, 2.0, 1.0]), grid) is None
+    assert task.decisions == 1
+    at_turn = np.array([*path[-2, :2], 1.0])  # at the turn into the door: the line is free
+    assert task.path_after_goal(at_turn, grid) is not None and task.decisions == 2
+
+
 def test_a_goal_followed_by_a_turn_back_is_still_flown_to_and_asked_once() -> None:
     from nav.mission import ExploreTask
 

@@ -303,15 +303,73 @@ def test_the_braking_line_ends_where_the_planned_free_space_does() -> None:
     along = task.free_distance(np.array([2.55, 1.5]), np.array([2.55, 2.0]))
     assert along == pytest.approx(0.5)
     assert task.free_distance(np.array([2.55, 1.5]), np.array([3.0, 1.5])) < 0.06  # toward it
-    # flying east at 1 m/s: the braking line (0.5 m) whole, cut at the margin, or none
+    # flying east at 1 m/s: the braking line (0.5 m at 1 m/s^2) whole or cut at the margin,
+    # but never shorter than the stop at hard_brake_mps2 (1.5 m/s^2: 1/3 m), even from
+    # inside the margin; slower than moving_speed_mps, none
     m = Mission(task, MissionConfig())
     est = StateEstimate(0.0, np.array([1.4, 1.5, 1.0]), np.array([1.0, 0.0, 0.0]),
                         np.array([0, 0, 0, 1.0]), np.zeros(3))  # fmt: skip
     assert m._braking_point(est)[0] == pytest.approx(1.9)
-    est.position[0] = 2.2  # 0.3 m before the margin
+    est.position[0] = 2.0  # 0.475 m before the margin
     assert m._braking_point(est)[0] == pytest.approx(2.95 - clearance, abs=0.06)
-    est.position[0] = 2.97 - clearance  # less than min_braking_line_m (5 cm) before it: none
+    for x in (2.3, 2.97 - clearance, 2.7):  # 0.175 m before it, 2 cm, inside it
+        est.position[0] = x
+        assert m._braking_point(est)[0] == pytest.approx(x + 1.0 / 3.0)
+    est.velocity[0] = 0.45
     assert m._braking_point(est) is None
+
+
+class _NoRoomEast(_EastUntilBlocked):
+    """:class:`_EastUntilBlocked` on a map with no room to brake: the vehicle is in a wall's
+    margin on it (an estimate 0.3-0.6 m off in a warehouse aisle)."""
+
+    def free_distance(self, start_xy, end_xy) -> float:  # noqa: ANN001
+        return 0.0
+
+
+def _reversal(hard_brake_mps2: float) -> tuple[float, float]:
+    """(where the next path starts [m] east of the estimate at the replan, the top speed
+    [m/s] back west after the stop) of the default vehicle and flight controller on its true
+    state, flying east at 1 m/s when the path turns blocked with no room on the map to
+    brake, and the next path goes north."""
+    from control.flight_controller import FlightController, euler_state, setpoint_tuple
+    from sim.flight_ticks import fly
+    from sim.profiles import default_profile
+    from sim.vehicle import Vehicle
+
+    clock = [0.0]
+    task = _NoRoomEast(clock, 9.0, 20.0, lambda p: np.array([p, [p[0], 8.0, 1.0]]))
+    m = Mission(task, MissionConfig(hard_brake_mps2=hard_brake_mps2))
+    prof = default_profile()
+    veh = Vehicle(prof, position=tuple(HOME), floor_z=None,
+                  rotor_speeds=(prof.hover_rotor_speed_rad_s,) * 4)  # fmt: skip
+    ctl = FlightController(prof.nominal())
+    trace = []  # (t, x, vx)
+    for k in range(1600):  # 16 s at the position loop's 100 Hz
+        t = clock[0] = k * 0.01
+        x = veh.state_tuple
+        est = StateEstimate(t, np.array(x[0:3]), np.array(x[3:6]), np.array(x[6:10]),
+                            np.array(x[10:13]))  # fmt: skip
+        out = m.update(t, est)
+        trace.append((t, x[0], x[3]))
+        if out.armed:  # on the ground while aligning: the vehicle is held where it is
+            state = euler_state(x[0:3], x[3:6], x[6:10], x[10:13])
+            fly(ctl, veh, state, setpoint_tuple(out.setpoint), 10)
+    tr = np.array(trace)
+    i = int(np.searchsorted(tr[:, 0], task.times[1]))  # the replan
+    assert tr[i, 2] == pytest.approx(1.0, abs=0.05)  # cruising east
+    stop = i + int(np.argmax(tr[i:, 1]))
+    return float(task.starts[1][0] - tr[i, 1]), float(-tr[stop:, 2].min())
+
+
+def test_a_path_replaced_with_no_room_on_the_map_starts_past_the_vehicles_stop() -> None:
+    # the vehicle flies on ~0.35 m whatever the map says; a next path from where it was
+    # made the position loop fly it back (0.69 m/s, and 8 cm past the new path's line)
+    start, back = _reversal(1.5)
+    assert start == pytest.approx(1.0 / 3.0, abs=0.02)  # the stop at 1.5 m/s^2
+    assert back < 0.35  # (0.24 m/s)
+    start, back = _reversal(math.inf)  # no floor: the path starts where the vehicle is
+    assert abs(start) < 1e-9 and back > 0.6
 
 
 def _room_with_a_wide_door(crate: bool = False):  # noqa: ANN202
