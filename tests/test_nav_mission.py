@@ -312,7 +312,7 @@ def test_the_braking_line_ends_where_the_planned_free_space_does() -> None:
     assert m._braking_point(est)[0] == pytest.approx(1.9)
     est.position[0] = 2.0  # 0.475 m before the margin
     assert m._braking_point(est)[0] == pytest.approx(2.95 - clearance, abs=0.06)
-    for x in (2.3, 2.97 - clearance, 2.7):  # 0.175 m before it, 2 cm, inside it
+    for x in (2.3, 2.97 - clearance, 2.7):  # 0.175 m before it, at its edge, inside it
         est.position[0] = x
         assert m._braking_point(est)[0] == pytest.approx(x + 1.0 / 3.0)
     est.velocity[0] = 0.45
