@@ -332,29 +332,20 @@ def _reversal(hard_brake_mps2: float) -> tuple[float, float]:
     [m/s] back west after the stop) of the default vehicle and flight controller on its true
     state, flying east at 1 m/s when the path turns blocked with no room on the map to
     brake, and the next path goes north."""
-    from control.flight_controller import FlightController, euler_state, setpoint_tuple
-    from sim.flight_ticks import fly
-    from sim.profiles import default_profile
-    from sim.vehicle import Vehicle
+    from true_state_flight import TrueStateFlight
 
     clock = [0.0]
     task = _NoRoomEast(clock, 9.0, 20.0, lambda p: np.array([p, [p[0], 8.0, 1.0]]))
     m = Mission(task, MissionConfig(hard_brake_mps2=hard_brake_mps2))
-    prof = default_profile()
-    veh = Vehicle(prof, position=tuple(HOME), floor_z=None,
-                  rotor_speeds=(prof.hover_rotor_speed_rad_s,) * 4)  # fmt: skip
-    ctl = FlightController(prof.nominal())
+    flight = TrueStateFlight(tuple(HOME))
     trace = []  # (t, x, vx)
     for k in range(1600):  # 16 s at the position loop's 100 Hz
         t = clock[0] = k * 0.01
-        x = veh.state_tuple
-        est = StateEstimate(t, np.array(x[0:3]), np.array(x[3:6]), np.array(x[6:10]),
-                            np.array(x[10:13]))  # fmt: skip
+        est = flight.estimate(t)
         out = m.update(t, est)
-        trace.append((t, x[0], x[3]))
+        trace.append((t, est.position[0], est.velocity[0]))
         if out.armed:  # on the ground while aligning: the vehicle is held where it is
-            state = euler_state(x[0:3], x[3:6], x[6:10], x[10:13])
-            fly(ctl, veh, state, setpoint_tuple(out.setpoint), 10)
+            flight.step(out.setpoint)
     tr = np.array(trace)
     i = int(np.searchsorted(tr[:, 0], task.times[1]))  # the replan
     assert tr[i, 2] == pytest.approx(1.0, abs=0.05)  # cruising east

@@ -387,26 +387,18 @@ def test_a_paced_reference_leads_only_its_horizontal_acceleration() -> None:
 def _tracking(accel_lead_s: float) -> tuple[float, float]:
     """(RMS velocity error [m/s], top speed [m/s]) of the default vehicle and flight
     controller, on its true state, flying an L (4 m east, 3 m north) at 1 m/s and 1 m/s^2."""
-    from control.flight_controller import FlightController, euler_state, setpoint_tuple
-    from sim.flight_ticks import fly
-    from sim.profiles import default_profile
-    from sim.vehicle import Vehicle
+    from true_state_flight import TrueStateFlight
 
-    prof = default_profile()
-    veh = Vehicle(prof, position=(0.0, 0.0, 1.0), floor_z=None,
-                  rotor_speeds=(prof.hover_rotor_speed_rad_s,) * 4)  # fmt: skip
-    ctl = FlightController(prof.nominal())
+    flight = TrueStateFlight((0.0, 0.0, 1.0))
     ref = Reference(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]]), altitude_m=1.0)
     paced = PacedReference(ref, accel_lead_s=accel_lead_s)
     errors, speeds = [], []
     for k in range(int((ref.end_time_s + 2.0) * 100)):  # the position loop's 100 Hz
         t = k * 0.01
-        x = veh.state_tuple
-        state = euler_state(x[0:3], x[3:6], x[6:10], x[10:13])
-        own = ref.sample(t)
-        errors.append(math.dist(x[3:5], own.velocity[:2]))
-        speeds.append(math.hypot(x[3], x[4]))
-        fly(ctl, veh, state, setpoint_tuple(paced.sample(t)), 10)
+        v = flight.estimate(t).velocity
+        errors.append(math.dist(v[:2], ref.sample(t).velocity[:2]))
+        speeds.append(math.hypot(v[0], v[1]))
+        flight.step(paced.sample(t))
     return float(np.sqrt(np.mean(np.square(errors)))), max(speeds)
 
 
