@@ -417,6 +417,19 @@ def _pnm_maxval(raw: bytes) -> int | None:
     return int(tokens[2]) or None
 
 
+def _decode_quietly(raw: bytes) -> np.ndarray | None:
+    """``cv2.imdecode`` (IMREAD_UNCHANGED) of the file's bytes, None when it cannot decode
+    them, with OpenCV's own logging off meanwhile: a truncated image makes the decoder print
+    an error line of its own, and the user is to see quadnav's one line only."""
+    log = cv2.utils.logging
+    level = log.getLogLevel()
+    log.setLogLevel(log.LOG_LEVEL_SILENT)
+    try:
+        return cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+    finally:
+        log.setLogLevel(level)
+
+
 def _read_image(path: Path, src: str) -> np.ndarray:
     """Decode the map image with cv2 (IMREAD_UNCHANGED).
 
@@ -438,7 +451,7 @@ def _read_image(path: Path, src: str) -> np.ndarray:
         ) from None
     if not raw:
         raise BadInputError(src, f"image file {path} is empty (0 bytes)", "image")
-    img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+    img = _decode_quietly(raw)
     if img is None:
         raise BadInputError(
             src, f"cannot decode image {path} (use an 8- or 16-bit PGM or PNG)", "image"

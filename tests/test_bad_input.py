@@ -288,3 +288,19 @@ def test_no_traceback_reaches_the_terminal(tmp_path, argv, needle):
     assert len(lines) == 1 and needle in lines[0], proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_truncated_image_gives_one_line_and_no_decoder_log(tmp_path):
+    """A PGM whose pixels stop short: OpenCV's decoder logs its own error line to stderr
+    unless silenced; the user sees quadnav's line only."""
+    m = _map_yaml(
+        tmp_path,
+        "image: img.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\nnegate: 0\n",
+        image=b"P5\n10 10\n255\nabc",
+    )
+    proc = subprocess.run([sys.executable, "-m", "sim.cli", "map", "check", str(m)],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "img.pgm" in lines[0], proc.stderr
