@@ -22,7 +22,9 @@ averaged in with the colours (so a transparent white pixel has shade 0.75). Then
 - scale: unknown if the pixel is not fully opaque, else occupied / free as above, else
   ``rint(100 (occ - free_thresh) / (occupied_thresh - free_thresh))``;
 - raw: ``round(255 shade)`` is the value itself if it lies in 0..100, else unknown; ``negate``
-  is not applied (as nav2 does; ROS 1 applied it).
+  is not applied (as nav2 does; ROS 1 applied it). quadnav's grid takes value / 100 as the
+  occupancy and applies the YAML's thresholds to it (nav2 publishes the value and leaves the
+  decision to its consumers), so a raw map's walls need not be exactly 100.
 
 The image's top row is the map's highest-y row: grid row 0 is the image's bottom row.
 """
@@ -90,12 +92,15 @@ class MapFile:
     data: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.int8))
 
     def fractions(self) -> dict[str, float]:
-        """Fractions of cells that are free (value 0), occupied (100) and unknown (the rest:
-        -1, and in scale/raw mode the intermediate values 1..99), as map_server publishes them.
-        """
-        n = self.data.size
-        free = int(np.count_nonzero(self.data == 0))
-        occ = int(np.count_nonzero(self.data == 100))
+        """Fractions of cells that are free, occupied and unknown as quadnav plans and
+        simulates with them (``grid.states()``): in trinary and scale mode map_server's 0, 100
+        and the rest; in raw mode the YAML's thresholds on value / 100. Measured cause: a raw
+        map whose walls were 70 checked as "occupied 0.0 %" while every flight on it took
+        them for walls."""
+        states = self.grid.states()
+        n = states.size
+        free = int(np.count_nonzero(states == 0))
+        occ = int(np.count_nonzero(states == 100))
         return {"free": free / n, "occupied": occ / n, "unknown": (n - free - occ) / n}
 
 
@@ -653,8 +658,7 @@ def _write_temp(final: Path, payload: bytes) -> str:
             fh.write(payload)
             fh.flush()
             os.fsync(fh.fileno())
-        # mkstemp creates 0600 files; give the map the usual permissions
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, usual_file_mode())  # mkstemp creates 0600 files
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -662,7 +666,9 @@ def _write_temp(final: Path, payload: bytes) -> str:
     return tmp
 
 
-def _umask() -> int:
+def usual_file_mode() -> int:
+    """The permissions a plain ``open()`` would give a new file under the process umask
+    (0o644 under the usual 022), for files first written under a temporary name."""
     mask = os.umask(0)
     os.umask(mask)
-    return mask
+    return 0o666 & ~mask

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 import traceback
 from collections.abc import Sequence
@@ -49,10 +50,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_NUMBER_START = re.compile(r"^-\.?\d")  # "-0.5,1", "-.5,2,1": a value, not an option
+_PLAIN_NEGATIVE = re.compile(r"^-\d+$|^-\d*\.\d+$")  # what argparse itself takes as a value
+
+
+def attach_negative_values(argv: Sequence[str]) -> list[str]:
+    """``argv`` with each option followed by a value that begins with a minus sign and a
+    digit joined to it (``--start -0.5,1`` -> ``--start=-0.5,1``). argparse takes a token
+    starting with "-" for an option unless it is one plain negative number, so coordinate
+    lists with a negative first value (``X,Y``; a map's origin is often negative) would be
+    refused as a missing argument. A plain negative number is left alone (argparse takes it,
+    also as one of several values: ``--pose -1 2 0``)."""
+    out: list[str] = []
+    for tok in argv:
+        joins = _NUMBER_START.match(tok) and not _PLAIN_NEGATIVE.match(tok)
+        if joins and out and out[-1].startswith("--") and "=" not in out[-1]:
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``quadnav`` console script; returns the process exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(attach_negative_values(sys.argv[1:] if argv is None else argv))
     use_one_core()
     try:
         return int(args.func(args) or 0)

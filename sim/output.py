@@ -15,26 +15,40 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from maps.errors import BadInputError
+from maps.io import usual_file_mode
 
 
 def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
     """Validate an output directory path before any work is done.
 
-    Raises :class:`BadInputError` when ``path`` is an existing file or its parent cannot be
-    created.
+    Raises :class:`BadInputError` when ``path`` is empty or an existing file, or when it (if
+    it exists) or its nearest existing ancestor cannot be written in (the run stages its files
+    beside it, then moves them in).
     """
+    if not str(path).strip():
+        raise BadInputError(flag, "is empty; pass a directory path")
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise BadInputError(flag, f"{out} is a file, not a directory; pass a directory path")
+    if out.is_dir():
+        _probe_writable(out, flag)
     parent = out.resolve().parent
     for anc in [parent, *parent.parents]:
         if anc.exists():
             if not anc.is_dir():
                 raise BadInputError(flag, f"{anc} is a file, so {out} cannot be created")
-            if not os.access(anc, os.W_OK):
-                raise BadInputError(flag, f"{anc} is not writable")
+            _probe_writable(anc, flag)
             break
     return out
+
+
+def _probe_writable(directory: Path, flag: str) -> None:
+    """Create and remove a directory in ``directory``: the only sure test that a run can
+    write there (``os.access`` says yes for root on read-only mounts and on /proc)."""
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".quadnav-probe-", dir=directory))
+    except OSError as exc:
+        raise BadInputError(flag, f"cannot write in {directory}: {exc.strerror or exc}") from None
 
 
 @contextlib.contextmanager
@@ -77,6 +91,7 @@ def staged_output_file(path: str | os.PathLike, flag: str = "--out") -> Iterator
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, usual_file_mode())  # mkstemp creates 0600 files
         os.replace(tmp, out)
     finally:
         with contextlib.suppress(FileNotFoundError):

@@ -16,6 +16,7 @@ read here and by the evaluation at the end.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -98,6 +99,14 @@ class Rates:
     telemetry_hz: int = 20  # [Hz] trajectory logging and viewer frames
     collision_hz: int = 100  # [Hz]
     map_snapshot_hz: float = 1.0  # [Hz] at most this often
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            if not getattr(self, f.name) > 0:
+                raise ValueError(f"{f.name} must be > 0, got {getattr(self, f.name)}")
+        for f in dataclasses.fields(self):
+            if f.name not in ("physics_hz", "map_snapshot_hz"):
+                self.divisor(getattr(self, f.name), f.name)
 
     def divisor(self, rate_hz: float, name: str) -> int:
         """Physics ticks per tick of ``rate_hz``; ValueError unless it divides evenly."""

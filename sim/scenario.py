@@ -96,7 +96,8 @@ def load_config(path: str | Path | None, overrides: dict[str, Any]) -> ScenarioC
         if not isinstance(loaded, dict):
             raise BadInputError(src, "the config must be a YAML mapping of keys to values")
         data = dict(loaded)
-    data.update({k: v for k, v in overrides.items() if v is not None})
+    flags = {k: v for k, v in overrides.items() if v is not None}
+    data.update(flags)
     kwargs: dict[str, Any] = {}
     known = {f.name: f for f in dataclasses.fields(ScenarioConfig)}
     for key, value in data.items():
@@ -104,10 +105,15 @@ def load_config(path: str | Path | None, overrides: dict[str, Any]) -> ScenarioC
             raise BadInputError(src, f"unknown key; known: {', '.join(known)}", key)
         if key in _NESTED:
             kwargs[key] = _nested(_NESTED[key], value, src, key)
+        elif key in flags:  # a command-line flag: named as the user typed it
+            flag = "--" + key.replace("_", "-")
+            kwargs[key] = _typed(known[key].type, value, flag, key, None)
         else:
-            kwargs[key] = _typed(known[key].type, value, src, key)
+            kwargs[key] = _typed(known[key].type, value, src, key, key)
     try:
         return ScenarioConfig(**kwargs)
+    except BadInputError:
+        raise  # it names its flag already
     except (TypeError, ValueError) as exc:
         raise BadInputError(src, str(exc)) from None
 
@@ -135,6 +141,7 @@ def _nested(cls: type, value: Any, src: str, key: str) -> Any:
                 if v != int(v):
                     raise BadInputError(src, "must be an integer", f"{key}.{k}")
                 v = int(v)
+            _check_sign(v, src, f"{key}.{k}", f"{key}.{k}")
         kw[k] = v
     try:
         return cls(**kw)
@@ -142,22 +149,56 @@ def _nested(cls: type, value: Any, src: str, key: str) -> Any:
         raise BadInputError(src, str(exc), key) from None
 
 
-def _number(v: Any, src: str, key: str) -> float:
+# Config numbers that may be negative (angles of the Earth's field); every other number is
+# a size, rate, time, speed, acceleration or noise level and may not be (a tuple is a signed
+# bias or offset). Those in _POSITIVE may not be zero either: a zero radius, rate, speed or
+# range turns a check off or divides by zero. Measured cause: ``body: {radius_m: -1}`` flew
+# 2 cm from a wall with every clearance check and the collision count off, exit 0.
+_SIGNED = {"compass.declination_rad", "compass.inclination_rad"}
+_POSITIVE = {
+    "max_time_s", "body.radius_m", "mission.cruise_z_m", "mission.climb_speed_mps",
+    "mission.land_speed_mps", "mission.max_speed_mps", "mission.max_accel_mps2",
+    "mission.moving_speed_mps", "mission.hard_brake_mps2", "mission.max_yaw_rate_radps",
+    "mission.manual_speed_mps", "mission.manual_climb_mps", "mission.manual_yaw_rate_radps",
+    "guard.radius_m", "guard.brake_mps2", "guard.reach_m", "guard.spacing_m",
+    "guard.iterations", "imu.rate_hz", "imu.gyro_range", "imu.accel_range", "imu.adc_bits",
+    "compass.rate_hz", "compass.field_strength_uT", "altimeter.rate_hz",
+    "altimeter.max_range_m", *(f"rates.{f.name}" for f in dataclasses.fields(Rates)),
+}  # fmt: skip
+
+
+def _check_sign(v: float, src: str, key: str, shown: str | None) -> None:
+    """BadInputError (``src``, field ``shown``) unless ``v`` has the sign config number
+    ``key`` allows."""
+    if key in _SIGNED:
+        return
+    if key in _POSITIVE and not v > 0:
+        raise BadInputError(src, f"must be > 0, got {v:g}", shown)
+    if v < 0:
+        raise BadInputError(src, f"must be >= 0, got {v:g}", shown)
+
+
+def _number(v: Any, src: str, key: str | None) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
         raise BadInputError(src, f"must be a finite number, got {v!r}", key)
     return float(v)
 
 
-def _typed(annotation: Any, v: Any, src: str, key: str) -> Any:
+def _typed(annotation: Any, v: Any, src: str, key: str, shown: str | None) -> Any:
+    """Config value ``v`` of top-level ``key`` checked against its type ``annotation``; an
+    error names ``src`` and the field ``shown`` (None for a command-line flag)."""
     ann = str(annotation)
     if ann.startswith("int"):
         if isinstance(v, bool) or not isinstance(v, int):
-            raise BadInputError(src, f"must be an integer, got {v!r}", key)
+            raise BadInputError(src, f"must be an integer, got {v!r}", shown)
+        _check_sign(v, src, key, shown)
         return v
     if ann.startswith("float"):
-        return _number(v, src, key)
+        f = _number(v, src, shown)
+        _check_sign(f, src, key, shown)
+        return f
     if not (v is None or isinstance(v, str)):
-        raise BadInputError(src, f"must be a string, got {v!r}", key)
+        raise BadInputError(src, f"must be a string, got {v!r}", shown)
     return v
 
 
@@ -267,11 +308,14 @@ def build_simulation(
         cfg.guard,
     )
     mission = Mission(task, cfg.mission, task_factories, cfg.guard)
-    controller = FlightController(
-        truth.nominal(),
-        physics_rate_hz=rates.physics_hz,
-        position_rate_hz=rates.mission_hz,
-    )
+    try:
+        controller = FlightController(
+            truth.nominal(),
+            physics_rate_hz=rates.physics_hz,
+            position_rate_hz=rates.mission_hz,
+        )
+    except ValueError as exc:  # its loop rates do not divide the physics rate
+        raise BadInputError("rates", str(exc)) from None
     return Simulation(
         world=world,
         vehicle=vehicle,

@@ -199,6 +199,61 @@ CASES = [
         lambda d: ["eval", "--maps", "office", "--seeds", "1", "--workers", "0"],
         "--workers",
     ),  # fmt: skip
+    # ---- numbers out of their physical range (session 28's sweep: each flew or crashed)
+    *(
+        (
+            f"config-{name}",
+            lambda d, body=body: _fly("office", "--config", str(_write(d / "c.yaml", body))),
+            needle,
+        )
+        for name, body, needle in [
+            ("negative-radius", "body: {radius_m: -1}\n", "body.radius_m: must be > 0"),
+            ("zero-time", "max_time_s: 0\n", "max_time_s: must be > 0"),
+            ("negative-noise", "imu: {gyro_noise_density: -1}\n", "imu.gyro_noise_density"),
+            ("negative-latency", "match_latency_s: -1\n", "match_latency_s"),
+            ("zero-physics-rate", "rates: {physics_hz: 0}\n", "rates.physics_hz"),
+            ("rate-not-a-divisor", "rates: {physics_hz: 1200}\n", "attitude rate 500 Hz"),
+            ("cruise-above-ceiling", "mission: {cruise_z_m: 10}\n", "mission.cruise_z_m"),
+        ]
+    ),
+    ("seed-negative", lambda d: _fly("office", "--seed", "-1"), "--seed: must be >= 0"),
+    ("scan-off-map", lambda d: ["scan", "office", "--pose", "50", "50", "0"], "off the map"),
+    (
+        "map-show-not-an-image-name",
+        lambda d: ["map", "show", "office", "--out", str(d / "x.txt")],
+        "--out",
+    ),  # fmt: skip
+    (
+        "map-show-dpi-zero",
+        lambda d: ["map", "show", "office", "--out", str(d / "x.png"), "--dpi", "0"],
+        "--dpi",
+    ),  # fmt: skip
+    (
+        "slam-zero-beams",
+        lambda d: ["slam", str(_write(d / "z.log", "FLASER 0 1 2 3 4 5 6 7 host 8\n"))],
+        "beam count must be at least 1",
+    ),  # fmt: skip
+    (
+        "slam-odometry-unstamped",
+        lambda d: [
+            "slam",
+            "--odometry",
+            str(
+                _write(
+                    d / "u.log",
+                    "ODOM 3 5 0 0.1 0 0 0 host 0\n"
+                    + "".join(f"FLASER 3 1 2 3 0 0 0 0 0 0 {t} host {t}\n" for t in (1, 2)),
+                )
+            ),
+        ],
+        "no time stamps",
+    ),  # fmt: skip
+    ("out-empty", lambda d: [*_fly("office"), "--out", ""], "--out: is empty"),
+    (
+        "explore-duration-inf",
+        lambda d: ["explore", "office", *GOOD_START, "--duration", "inf"],
+        "--duration",
+    ),  # fmt: skip
     (
         "eval-corrupt-results",
         lambda d: [
@@ -304,3 +359,18 @@ def test_a_truncated_image_gives_one_line_and_no_decoder_log(tmp_path):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "img.pgm" in lines[0], proc.stderr
+
+
+def test_a_value_beginning_with_a_minus_sign_is_a_value_not_an_option():
+    from sim.cli import attach_negative_values, build_parser
+
+    argv = ["goto", "m.yaml", "--start", "-0.5,1", "--goal", "-.5,-2,1", "--out", "o"]
+    assert attach_negative_values(argv) == [
+        "goto", "m.yaml", "--start=-0.5,1", "--goal=-.5,-2,1", "--out", "o"
+    ]  # fmt: skip
+    args = build_parser().parse_args(attach_negative_values(argv))
+    assert (args.start, args.goal) == ("-0.5,1", "-.5,-2,1")
+    # plain negative numbers are argparse's own, also as one of several values
+    pose = ["scan", "m.yaml", "--pose", "-1", "2", "-0.5", "--out", "s.json"]
+    assert attach_negative_values(pose) == pose
+    assert build_parser().parse_args(pose).pose == [-1.0, 2.0, -0.5]

@@ -62,3 +62,19 @@ def test_bad_flight_input_exits_2_with_one_line(tmp_path, capsys, args, needle):
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    ("goal", "code", "needle"),
+    [
+        ("18.7,13.1", 3, "not connected"),  # the server room's aisle: behind 0.6 m slots
+        ("5.0,3.0", 3, "not in free space"),  # inside the wall between two south rooms
+        ("2.0,7.5,5", 2, "z must lie between"),  # above the ceiling: a bad height, not a goal
+    ],
+)
+def test_goto_an_unreachable_goal_exits_3_and_writes_nothing(tmp_path, capsys, goal, code, needle):
+    out = tmp_path / "run"
+    got = main(["goto", "office", "--start", "1.0,7.5", "--goal", goal, "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert got == code and len(err) == 1 and needle in err[0], err
+    assert not out.exists()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -97,3 +98,14 @@ def test_missing_map_exits_2(tmp_path: Path, capsys) -> None:
     assert code == 2
     err = capsys.readouterr().err
     assert "nope.yaml" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_shipped_map_is_taken_by_its_name(tmp_path: Path) -> None:
+    out = tmp_path / "s.json"
+    assert main(["scan", "office", "--pose", "1", "7.5", "0", "--out", str(out)]) == 0
+    scan = json.loads(out.read_text())
+    assert len(scan["ranges"]) > 600
+    # written under a temporary name, then given a plain file's permissions (not mkstemp's 0600)
+    mask = os.umask(0)
+    os.umask(mask)
+    assert out.stat().st_mode & 0o777 == 0o666 & ~mask

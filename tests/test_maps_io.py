@@ -166,6 +166,10 @@ def test_raw_mode_value_is_the_occupancy(tmp_path: Path, negate: int) -> None:
     assert m.data.tolist() == [[-1, -1, 7], [0, 50, 100]]  # nav2 ignores negate in raw mode
     np.testing.assert_allclose(m.grid.prob[1], [0.0, 0.5, 1.0], atol=1e-7)
     assert np.isnan(m.grid.prob[0, :2]).all()
+    # the summary counts what flights use: the thresholds (0.196, 0.65) on value / 100, so
+    # 7 is free as well as 0, 50 unknown, 100 occupied
+    assert m.grid.states().tolist() == [[UNKNOWN, UNKNOWN, FREE], [FREE, UNKNOWN, OCCUPIED]]
+    assert m.fractions() == pytest.approx({"free": 2 / 6, "occupied": 1 / 6, "unknown": 3 / 6})
 
 
 def test_16_bit_pgm(tmp_path: Path) -> None:

@@ -427,6 +427,14 @@ def test_bad_port_is_bad_input() -> None:
         start_server("127.0.0.1", 70000)
 
 
+@pytest.mark.parametrize("host", ["192.0.2.1", "999.1.1.1"])
+def test_a_host_that_cannot_be_listened_on_is_bad_input_not_a_hang(host: str) -> None:
+    # an address of no interface here (TEST-NET-1) and no address at all: viser would retry
+    # the next port forever
+    with pytest.raises(BadInputError, match="--host"):
+        start_server(host, free_port())
+
+
 # ---------------------------------------------------------------------------- replay
 def write_run(tmp_path: Path, n: int = 30) -> Path:
     tmp_path.mkdir(parents=True, exist_ok=True)

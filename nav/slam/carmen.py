@@ -61,8 +61,10 @@ class CarmenLog:
         return bool(len(self) and np.abs(self.poses).sum() > 0)
 
     def has_odometry(self) -> bool:
-        """True when the ODOM messages carry motion (not all zero)."""
-        return bool(self.odom.shape[0] and np.abs(self.odom[:, 1:]).sum() > 0)
+        """True when the ODOM messages with a time stamp (> 0; the others cannot be put in
+        time with the scans) carry motion (not all zero)."""
+        od = self.odom[self.odom[:, 0] > 0]
+        return bool(od.shape[0] and np.abs(od[:, 1:]).sum() > 0)
 
 
 def _open_text(path: str):
@@ -101,8 +103,12 @@ def read_carmen(path: str | os.PathLike) -> CarmenLog:
                 if kind == "FLASER":
                     try:
                         n = int(tok[1])
-                        if n < 1 or len(tok) < 2 + n + 7:
-                            raise ValueError(f"expected {2 + n + 9} fields, got {len(tok)}")
+                        if n < 1:
+                            raise ValueError(f"the beam count must be at least 1, got {n}")
+                        if len(tok) < 2 + n + 7:
+                            raise ValueError(
+                                f"{n} beams need at least {2 + n + 7} fields, got {len(tok)}"
+                            )
                         r = np.array(tok[2 : 2 + n], dtype=float)
                         x, y, th, ox, oy, oth, ts = (float(v) for v in tok[2 + n : 2 + n + 7])
                     except (ValueError, IndexError) as exc:

@@ -63,25 +63,44 @@ def parse_waypoints(text: str) -> np.ndarray:
 
 
 def check_waypoints(
-    waypoints: np.ndarray, map_file: MapFile, cfg: ScenarioConfig, flag: str = "--waypoints"
+    waypoints: np.ndarray,
+    map_file: MapFile,
+    cfg: ScenarioConfig,
+    flag: str = "--waypoints",
+    unreachable: type[Exception] = BadInputError,
 ) -> None:
-    """BadInputError for a waypoint inside a wall, off the map, or outside floor..ceiling."""
+    """Raise for a waypoint outside floor..ceiling (BadInputError), or inside a wall, off the
+    map, in unknown space or closer to a wall than the body's radius (``unreachable``, called
+    with ``flag`` and the message: BadInputError for waypoints, MissionError for a goal)."""
     from sim.world import World
 
     world = World(map_file.grid, map_file.environment)
-    env = map_file.environment
+    lo, hi = flight_heights(map_file)
     for i, (x, y, z) in enumerate(waypoints, 1):
         where = f"waypoint {i} ({x:g}, {y:g}, {z:g})"
-        if int(map_file.grid.state_at(np.array([x, y]))) != 0:
-            raise BadInputError(flag, f"{where} is not in free space of the map")
-        if world.clearance(np.array([x, y])) < cfg.body.radius_m:
-            raise BadInputError(flag, f"{where} is within {cfg.body.radius_m} m of a wall")
-        if not env.floor_z_m + 0.3 <= z <= env.ceiling_z_m - 0.3:
+        if not lo <= z <= hi:
             raise BadInputError(
-                flag,
-                f"{where}: z must lie between {env.floor_z_m + 0.3:g} and "
-                f"{env.ceiling_z_m - 0.3:g} m (0.3 m from floor and ceiling)",
-            )
+                flag, f"{where}: z must lie between {lo:g} and {hi:g} m (0.3 m from floor "
+                "and ceiling)"
+            )  # fmt: skip
+        if int(map_file.grid.state_at(np.array([x, y]))) != 0:
+            raise _unreachable(unreachable, flag, f"{where} is not in free space of the map")
+        if world.clearance(np.array([x, y])) < cfg.body.radius_m:
+            why = f"{where} is within {cfg.body.radius_m} m of a wall"
+            raise _unreachable(unreachable, flag, why)
+
+
+def _unreachable(kind: type[Exception], flag: str, message: str) -> Exception:
+    """The error of a place the vehicle cannot be: bad input, or a mission that cannot be
+    flown (MissionError takes one message)."""
+    return kind(flag, message) if kind is BadInputError else kind(f"{flag}: {message}")
+
+
+def flight_heights(map_file: MapFile) -> tuple[float, float]:
+    """The (lowest, highest) height [m] a waypoint or the cruise may have on ``map_file``:
+    0.3 m above its floor, 0.3 m below its ceiling."""
+    env = map_file.environment
+    return env.floor_z_m + 0.3, env.ceiling_z_m - 0.3
 
 
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
@@ -124,6 +143,14 @@ def prepare(
         from sim.profiles import load_profile
 
         load_profile(cfg.vehicle)
+    lo, hi = flight_heights(map_file)
+    if not lo <= cfg.mission.cruise_z_m <= hi:
+        raise BadInputError(
+            str(args.config or map_file.yaml_path),
+            f"the cruise altitude {cfg.mission.cruise_z_m:g} m must lie between {lo:g} and "
+            f"{hi:g} m on this map (0.3 m from its floor and ceiling)",
+            "mission.cruise_z_m",
+        )
     s = parse_floats(args.start, "--start", 2, 3)
     start = (s[0], s[1], s[2] if len(s) > 2 else 0.0)
     return map_file, cfg, start
@@ -281,12 +308,13 @@ def _with_cruise(cfg: ScenarioConfig, z: float):  # noqa: ANN202
 def run_goto(args: argparse.Namespace) -> int:
     """``quadnav goto``: take off, plan to the goal with OMPL, fly there, hover 2 s, land.
 
-    An unreachable goal (in a wall, in unknown space, or not connected) exits 3.
+    An unreachable goal (in a wall, in unknown space, nearer a wall than the body's radius,
+    or not connected) exits 3; a goal height outside floor..ceiling is bad input (2).
     """
     map_file, cfg, start = prepare(args, args.localization)
     g = parse_floats(args.goal, "--goal", 2, 3)
     goal = np.array([g[0], g[1], g[2] if len(g) > 2 else cfg.mission.cruise_z_m])
-    check_waypoints(goal[None, :], map_file, cfg, flag="--goal")
+    check_waypoints(goal[None, :], map_file, cfg, flag="--goal", unreachable=MissionError)
     cfg.mission = _with_cruise(cfg, goal[2])
     task = GotoTask(goal)
     if cfg.localization == "map":  # the goal must be reachable on the known map: say so now
@@ -298,8 +326,8 @@ def run_explore(args: argparse.Namespace) -> int:
     """``quadnav explore``: map from scratch, fly to frontiers until none is reachable (or
     ``--duration`` runs out), return to the start and land. Writes coverage over time."""
     map_file, cfg, start = prepare(args, "slam")
-    if args.duration is not None and not args.duration > 0:
-        raise BadInputError("--duration", f"must be > 0 s, got {args.duration}")
+    if args.duration is not None and not 0 < args.duration < math.inf:
+        raise BadInputError("--duration", f"must be a finite time > 0 s, got {args.duration}")
     configure_explore(cfg, args.duration)
     if args.duration is None and "max_time_s" not in _config_keys(args.config):
         cfg.max_time_s = 1800.0

@@ -10,9 +10,11 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 
 import numpy as np
 
+from maps.errors import BadInputError
 from maps.floorplans import SHIPPED_MAPS, resolve_map
 from maps.io import MapFile, read_map
 from sim.output import check_output_file, staged_output_file
@@ -42,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     show = sub.add_parser(
         "show",
-        help="render a map to a PNG",
+        help="render a map to a PNG (or PDF, SVG, JPEG)",
         description="Render a map to a PNG in world coordinates [m].",
     )
     show.add_argument("map", metavar="MAP.yaml", help=map_help)
@@ -61,6 +63,9 @@ def summary(m: MapFile) -> dict:
         "origin": list(g.origin),
         **m.fractions(),
     }
+
+
+IMAGE_FORMATS = ("png", "pdf", "svg", "jpg", "jpeg")  # map show: the --out suffix picks one
 
 
 def summary_line(m: MapFile) -> str:
@@ -98,6 +103,11 @@ def shade_image(m: MapFile) -> np.ndarray:
 def run_show(args: argparse.Namespace) -> int:
     """``quadnav map show``: the map in W (axes in metres), origin yaw honoured."""
     check_output_file(args.out)
+    fmt = Path(args.out).suffix.lstrip(".").lower()
+    if fmt not in IMAGE_FORMATS:
+        raise BadInputError("--out", f"{args.out}: name a {', '.join(IMAGE_FORMATS)} file")
+    if not 10 <= args.dpi <= 1200:
+        raise BadInputError("--dpi", f"must be in 10..1200, got {args.dpi}")
     m = read_map(resolve_map(args.map))
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle
@@ -146,6 +156,6 @@ def run_show(args: argparse.Namespace) -> int:
     )
     fig.tight_layout()
     with staged_output_file(args.out) as tmp:
-        fig.savefig(tmp, format="png", dpi=args.dpi)
+        fig.savefig(tmp, format=fmt, dpi=args.dpi)
     sys.stdout.write(f"wrote {args.out}\n")
     return 0

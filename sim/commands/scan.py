@@ -32,13 +32,14 @@ def _finite(value: float, flag: str) -> float:
 
 def run(args: argparse.Namespace) -> int:
     """Cast one scan and write it as JSON."""
+    from maps.floorplans import resolve_map
     from maps.io import read_map
 
     check_output_file(args.out)
     x, y, yaw = (_finite(v, "--pose") for v in args.pose)
     roll = _finite(args.roll, "--roll")
     pitch = _finite(args.pitch, "--pitch")
-    mapfile = read_map(args.map)
+    mapfile = read_map(resolve_map(args.map))
     env = mapfile.environment
     z = env.floor_z_m + DEFAULT_HEIGHT_M if args.z is None else _finite(args.z, "--z")
     if not env.floor_z_m < z < env.ceiling_z_m:
@@ -48,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
             f"({env.ceiling_z_m} m)",
         )
     world = World(mapfile.grid, env)
+    if not mapfile.grid.in_bounds(mapfile.grid.world_to_cell(np.array([x, y]))):
+        raise BadInputError("--pose", f"({x}, {y}) lies off the map {args.map}")
     if world.is_blocked(np.array([x, y])):
         raise BadInputError("--pose", f"({x}, {y}) lies in an occupied cell of {args.map}")
     lidar = Lidar(LIDAR_PROFILES[args.lidar], world, LidarMount(), noiseless=args.noiseless)
@@ -76,7 +79,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("map", metavar="MAP.yaml", help="ROS map_server map")
+    p.add_argument("map", metavar="MAP.yaml", help="ROS map_server map, or a shipped map's name")
     p.add_argument(
         "--pose",
         nargs=3,

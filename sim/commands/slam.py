@@ -130,7 +130,9 @@ def run(args: argparse.Namespace) -> int:
     log: BagScanLog | CarmenLog
     log = read_scan_log(args.log, use_odometry=args.odometry) if bag else read_carmen(args.log)
     if args.odometry and not log.has_odometry():
-        raise BadInputError(args.log, "--odometry: the log has no odometry motion (all zero)")
+        raise BadInputError(
+            args.log, "--odometry: the log has no odometry motion (all zero, or no time stamps)"
+        )
     progress = None
     if not args.no_progress:
         from tqdm import tqdm

@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -52,6 +53,20 @@ def _quiet() -> Iterator[None]:
         yield
 
 
+def _check_bindable(host: str) -> None:
+    """BadInputError unless a TCP socket can listen on ``host`` (any port). viser itself
+    catches a failed bind and tries the next port, forever when the address is the problem.
+    Measured cause: ``quadnav view RUN --host 999.1.1.1`` hung with no output."""
+    try:
+        family, kind, proto, _, addr = socket.getaddrinfo(
+            host, 0, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
+        )[0]
+        with socket.socket(family, kind, proto) as sock:
+            sock.bind(addr)
+    except OSError as exc:  # socket.gaierror (no such host) is one
+        raise BadInputError("--host", f"cannot listen on {host} ({exc.strerror or exc})") from None
+
+
 def start_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
     """A viser server bound to ``host`` (127.0.0.1 by default, never 0.0.0.0 unless asked).
 
@@ -65,6 +80,7 @@ def start_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer
     """
     if not 0 < int(port) < 65536:
         raise BadInputError("--port", f"{port} is not a TCP port (1..65535)")
+    _check_bindable(host)
     import viser
 
     try:
