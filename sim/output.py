@@ -11,7 +11,7 @@ import contextlib
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from maps.errors import BadInputError
@@ -52,11 +52,16 @@ def _probe_writable(directory: Path, flag: str) -> None:
 
 
 @contextlib.contextmanager
-def staged_output_dir(path: str | os.PathLike, flag: str = "--out") -> Iterator[Path]:
+def staged_output_dir(
+    path: str | os.PathLike, flag: str = "--out", optional: Sequence[str] = ()
+) -> Iterator[Path]:
     """Yield a staging directory whose files land in ``path`` only if the block succeeds.
 
-    Files already in ``path`` with the same names are replaced; other files there are left
-    alone. On an exception the staging directory is removed and ``path`` is unchanged.
+    Files already in ``path`` with the same names are replaced, and the ``optional`` outputs
+    of such a run (files or directories) that this one did not write are removed, so that
+    ``path`` holds one run (a ``bag/`` of an earlier run stood beside a later run's files);
+    other files there are left alone. On an exception the staging directory is removed and
+    ``path`` is unchanged.
     """
     out = check_output_dir(path, flag)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -64,6 +69,10 @@ def staged_output_dir(path: str | os.PathLike, flag: str = "--out") -> Iterator[
     try:
         yield stage
         out.mkdir(parents=True, exist_ok=True)
+        for name in optional:
+            stale = out / name
+            if not (stage / name).exists() and (stale.exists() or stale.is_symlink()):
+                _remove(stale)
         for item in sorted(stage.iterdir()):
             dest = out / item.name
             if dest.is_dir() and not dest.is_symlink():
@@ -71,6 +80,14 @@ def staged_output_dir(path: str | os.PathLike, flag: str = "--out") -> Iterator[
             os.replace(item, dest)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+
+
+def _remove(path: Path) -> None:
+    """Delete a file, a symlink or a directory tree."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink()
 
 
 def check_output_file(path: str | os.PathLike, flag: str = "--out") -> Path:

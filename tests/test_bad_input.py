@@ -234,6 +234,22 @@ CASES = [
         "beam count must be at least 1",
     ),  # fmt: skip
     (
+        "slam-nothing-to-match",
+        lambda d: [
+            "slam",
+            str(
+                _write(
+                    d / "zero.log",
+                    "".join(
+                        f"FLASER 20 {' '.join(['0.0'] * 20)} {k} 0 0 {k} 0 0 {k} host {k}\n"
+                        for k in range(5)
+                    ),
+                )
+            ),
+        ],
+        "nothing to match",
+    ),  # fmt: skip
+    (
         "slam-odometry-unstamped",
         lambda d: [
             "slam",

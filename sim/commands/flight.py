@@ -184,7 +184,7 @@ def execute(
         metrics = run.metrics()
         if extra_metrics is not None:
             metrics.update(extra_metrics(sim))
-        with staged_output_dir(args.out) as stage:
+        with staged_output_dir(args.out, optional=("bag",)) as stage:
             write_run_outputs(stage, sim, sim.record, metrics, replay)
             if bag is not None:
                 shutil.move(bag.close(), stage / "bag")

@@ -120,6 +120,25 @@ def _report(path: Path, result: SlamResult, ref: np.ndarray | None, title: str) 
     plt.close(fig)
 
 
+MIN_RETURNS = 10  # [-] a scan with fewer returns in range has nothing to match
+
+
+def _check_matchable(log: CarmenLog, cfg: SlamConfig, src: str) -> None:
+    """BadInputError unless at least two scans have ``MIN_RETURNS`` returns within the
+    SLAM's range: a log of 1-beam scans, of zeros or of max-range readings gave a
+    stationary trajectory and an empty map with exit 0."""
+    good = sum(
+        int(np.count_nonzero((r >= cfg.min_range_m) & (r < cfg.max_range_m))) >= MIN_RETURNS
+        for r in log.ranges
+    )
+    if good < 2:
+        raise BadInputError(
+            src,
+            f"{good} of {len(log)} scans have {MIN_RETURNS} or more returns within "
+            f"{cfg.min_range_m:g}-{cfg.max_range_m:g} m: nothing to match",
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     """Read the log, run the SLAM, write the outputs whole."""
     check_output_dir(args.out)
@@ -133,6 +152,8 @@ def run(args: argparse.Namespace) -> int:
         raise BadInputError(
             args.log, "--odometry: the log has no odometry motion (all zero, or no time stamps)"
         )
+    if isinstance(log, CarmenLog):
+        _check_matchable(log, cfg, args.log)
     progress = None
     if not args.no_progress:
         from tqdm import tqdm
@@ -171,7 +192,8 @@ def run(args: argparse.Namespace) -> int:
         write_map(stage / "map.yaml", result.grid)
         _report(stage / "report.png", result, ref, title)
         (stage / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    summary = ", ".join(f"{k} {metrics[k]}" for k in ("scans", "wall_time_s", "scans_per_s"))
+    keys = ("scans", "match_failures", "wall_time_s", "scans_per_s")
+    summary = ", ".join(f"{k} {metrics[k]}" for k in keys)
     if "ate_rmse_m" in metrics:
         summary += f", ate_rmse_m {metrics['ate_rmse_m']}"
     print(f"slam: {summary} -> {args.out}")
