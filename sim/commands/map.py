@@ -45,11 +45,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     show = sub.add_parser(
         "show",
         help="render a map to a PNG (or PDF, SVG, JPEG)",
-        description="Render a map to a PNG in world coordinates [m].",
+        description="Render a map to an image (PNG, PDF, SVG or JPEG) in world coordinates [m].",
     )
     show.add_argument("map", metavar="MAP.yaml", help=map_help)
-    show.add_argument("--out", required=True, metavar="FILE.png", help="PNG file to write")
-    show.add_argument("--dpi", type=int, default=150, help="resolution of the PNG [dots/inch]")
+    show.add_argument(
+        "--out", required=True, metavar="FILE.png",
+        help="image to write; its suffix picks the format (.png .pdf .svg .jpg)",
+    )  # fmt: skip
+    show.add_argument("--dpi", type=int, default=150, help="resolution of the image [dots/inch]")
     show.set_defaults(func=run_show)
 
 
