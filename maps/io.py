@@ -242,6 +242,35 @@ def _f32_neighbours(t: float) -> tuple[np.float32, np.float32, np.float32, np.fl
     return lt, le, ge, gt
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a mapping that gives one key twice (PyYAML keeps the
+    last silently: ``image:`` twice read the second image without a word)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r}", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def describe_yaml_error(exc: yaml.YAMLError) -> tuple[str, str | None]:
+    """(what is wrong, "line N" or None) of a PyYAML error, for a one-line message."""
+    mark = getattr(exc, "problem_mark", None)
+    where = f"line {mark.line + 1}" if mark is not None else None
+    return getattr(exc, "problem", None) or type(exc).__name__, where
+
+
+def safe_load_unique(text: str) -> Any:
+    """``yaml.safe_load`` that raises ``yaml.YAMLError`` (with the line) on a duplicate key;
+    for every YAML file a user writes (maps, configs, vehicle profiles)."""
+    return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
+
+
 def _load_yaml_mapping(path: Path) -> dict[str, Any]:
     """Read ``path`` as a YAML mapping, with one-line errors for every way that fails."""
     src = str(path)
@@ -265,11 +294,9 @@ def _load_yaml_mapping(path: Path) -> dict[str, Any]:
             src, "not UTF-8 text, not a YAML file (pass the .yaml, not the image)"
         ) from None
     try:
-        doc = yaml.safe_load(text)
+        doc = safe_load_unique(text)
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}" if mark is not None else None
-        problem = getattr(exc, "problem", None) or type(exc).__name__
+        problem, where = describe_yaml_error(exc)
         raise BadInputError(src, f"YAML syntax error: {problem}", where) from None
     except (ValueError, TypeError, OverflowError, RecursionError) as exc:
         # PyYAML's constructors can raise plain Python errors on odd scalars

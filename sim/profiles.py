@@ -21,6 +21,7 @@ import yaml
 
 from control.params import NominalParams
 from maps.errors import BadInputError
+from maps.io import describe_yaml_error, safe_load_unique
 
 PROFILE_DIR = Path(__file__).resolve().parent / "vehicles"
 DEFAULT_PROFILE = PROFILE_DIR / "paper_quadrotor.yaml"
@@ -231,9 +232,10 @@ def load_profile(path: str | os.PathLike | None = None) -> VehicleProfile:
     except OSError as exc:
         raise BadInputError(str(p), f"cannot read the vehicle profile ({exc.strerror})") from exc
     try:
-        data = yaml.safe_load(text)
+        data = safe_load_unique(text)
     except yaml.YAMLError as exc:
-        raise BadInputError(str(p), f"not valid YAML ({exc.__class__.__name__})") from exc
+        problem, where = describe_yaml_error(exc)
+        raise BadInputError(str(p), f"not valid YAML ({problem})", where) from None
     return profile_from_dict(data, str(p))
 
 

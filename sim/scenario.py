@@ -24,7 +24,7 @@ import yaml
 from control.flight_controller import FlightController
 from maps.errors import BadInputError
 from maps.grid import FREE, OccupancyGrid
-from maps.io import MapFile
+from maps.io import MapFile, describe_yaml_error, safe_load_unique
 from nav.ekf import EkfConfig, ErrorStateEkf
 from nav.ekf_models import quat_from_euler
 from nav.guard import GuardConfig
@@ -86,11 +86,14 @@ def load_config(path: str | Path | None, overrides: dict[str, Any]) -> ScenarioC
     src = str(path) if path is not None else "--config"
     if path is not None:
         try:
-            loaded = yaml.safe_load(Path(path).read_text())
+            loaded = safe_load_unique(Path(path).read_text())
         except OSError as exc:
             raise BadInputError(src, f"cannot read the config ({exc.strerror})") from None
-        except (yaml.YAMLError, UnicodeDecodeError):
+        except UnicodeDecodeError:
             raise BadInputError(src, "not a YAML file") from None
+        except yaml.YAMLError as exc:
+            problem, where = describe_yaml_error(exc)
+            raise BadInputError(src, f"not a YAML file ({problem})", where) from None
         if loaded is None:
             loaded = {}
         if not isinstance(loaded, dict):

@@ -217,6 +217,22 @@ CASES = [
         ]
     ),
     ("seed-negative", lambda d: _fly("office", "--seed", "-1"), "--seed: must be >= 0"),
+    (
+        "map-yaml-duplicate-key",
+        lambda d: _fly(
+            str(
+                _map_yaml(
+                    d, "image: img.pgm\nimage: other.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n"
+                )
+            )
+        ),
+        "line 2: YAML syntax error: duplicate key 'image'",
+    ),  # fmt: skip
+    (
+        "config-duplicate-key",
+        lambda d: _fly("office", "--config", str(_write(d / "c.yaml", "seed: 1\nseed: 2\n"))),
+        "duplicate key 'seed'",
+    ),  # fmt: skip
     ("scan-off-map", lambda d: ["scan", "office", "--pose", "50", "50", "0"], "off the map"),
     (
         "map-show-not-an-image-name",

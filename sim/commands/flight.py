@@ -24,7 +24,7 @@ import numpy as np
 
 from maps.errors import BadInputError, MissionError
 from maps.floorplans import resolve_map
-from maps.io import MapFile, read_map
+from maps.io import MapFile, read_map, safe_load_unique
 from nav.explore import STRATEGIES
 from nav.mission import GotoTask, Task, WaypointTask
 from sim.faults import FAULTS, parse_faults
@@ -343,9 +343,7 @@ def _config_keys(path: str | None) -> set[str]:
         return set()
     from pathlib import Path
 
-    import yaml
-
-    return set(yaml.safe_load(Path(path).read_text()) or {})
+    return set(safe_load_unique(Path(path).read_text()) or {})
 
 
 def register(sub: argparse._SubParsersAction) -> None:
