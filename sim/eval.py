@@ -45,7 +45,6 @@ from maps.io import MapFile, read_map
 from nav.planning import ConfigurationSpace, grid_shortest_path
 from sim.faults import FaultSpec, parse_faults
 from sim.output import check_output_dir, staged_output_dir, staged_output_file
-from sim.profiles import load_profile
 from sim.run_outputs import json_safe
 from sim.runner import use_one_core
 from sim.scenario import ScenarioConfig, load_config
@@ -363,9 +362,7 @@ def plan_runs(
     specs = tuple(f if isinstance(f, FaultSpec) else parse_faults([f])[0] for f in faults)
     if not maps:
         raise BadInputError("--maps", "no maps given")
-    cfg = load_config(None if config is None else str(config), {"lidar": lidar})  # validate
-    if cfg.vehicle is not None:  # ... before any run: a bad profile would fail every one
-        load_profile(cfg.vehicle)
+    load_config(None if config is None else str(config), {"lidar": lidar})  # validate first
     names: dict[str, str] = {}
     for m in maps:
         map_file = read_map(resolve_map(str(m)))  # BadInputError names the file

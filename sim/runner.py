@@ -102,11 +102,11 @@ class Rates:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            if not getattr(self, f.name) > 0:
-                raise ValueError(f"{f.name} must be > 0, got {getattr(self, f.name)}")
-        for f in dataclasses.fields(self):
-            if f.name not in ("physics_hz", "map_snapshot_hz"):
-                self.divisor(getattr(self, f.name), f.name)
+            rate = getattr(self, f.name)
+            if not rate > 0:
+                raise ValueError(f"{f.name} must be > 0, got {rate}")
+            if f.name not in ("physics_hz", "map_snapshot_hz"):  # "at most": need not divide
+                self.divisor(rate, f.name)
 
     def divisor(self, rate_hz: float, name: str) -> int:
         """Physics ticks per tick of ``rate_hz``; ValueError unless it divides evenly."""

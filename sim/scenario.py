@@ -80,7 +80,8 @@ _NESTED = {
 def load_config(path: str | Path | None, overrides: dict[str, Any]) -> ScenarioConfig:
     """Defaults, then the YAML file at ``path`` (if any), then non-None ``overrides``.
 
-    Raises BadInputError naming the file and key for unknown keys or wrong types.
+    Raises BadInputError naming the file and key for unknown keys, wrong types or numbers
+    out of range, or the vehicle profile when it cannot be loaded.
     """
     data: dict[str, Any] = {}
     src = str(path) if path is not None else "--config"
@@ -114,11 +115,14 @@ def load_config(path: str | Path | None, overrides: dict[str, Any]) -> ScenarioC
         else:
             kwargs[key] = _typed(known[key].type, value, src, key, key)
     try:
-        return ScenarioConfig(**kwargs)
+        cfg = ScenarioConfig(**kwargs)
     except BadInputError:
         raise  # it names its flag already
     except (TypeError, ValueError) as exc:
         raise BadInputError(src, str(exc)) from None
+    if cfg.vehicle is not None:  # readable and valid before any run (each would fail)
+        load_profile(cfg.vehicle)
+    return cfg
 
 
 def _nested(cls: type, value: Any, src: str, key: str) -> Any:

@@ -525,17 +525,25 @@ def scan_due(stamp: float, last: float, period_s: float) -> bool:
     return stamp - last >= period_s - 1e-9
 
 
-def scan_points(
-    ranges: np.ndarray, angles: np.ndarray, min_range_m: float, max_range_m: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Points (n, 2) [m] and kinds (n,) of a level scan: returns at or beyond max_range_m are
-    NO_RETURN (point at max_range_m), below min_range_m INVALID, others WALL."""
+def beam_kinds(ranges: np.ndarray, min_range_m: float, max_range_m: float) -> np.ndarray:
+    """(n,) int8 kinds of a level scan's ranges (n,) [m]: not finite or at or beyond
+    max_range_m NO_RETURN, below min_range_m INVALID, others WALL."""
     r = np.asarray(ranges, dtype=float)
     kinds = np.full(r.shape, WALL, dtype=np.int8)
     no_ret = ~np.isfinite(r) | (r >= max_range_m)
     kinds[no_ret] = NO_RETURN
     kinds[~no_ret & (r < min_range_m)] = INVALID
-    rr = np.where(no_ret, max_range_m, r)
+    return kinds
+
+
+def scan_points(
+    ranges: np.ndarray, angles: np.ndarray, min_range_m: float, max_range_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points (n, 2) [m] and :func:`beam_kinds` (n,) of a level scan (a NO_RETURN beam's
+    point at max_range_m)."""
+    r = np.asarray(ranges, dtype=float)
+    kinds = beam_kinds(r, min_range_m, max_range_m)
+    rr = np.where(kinds == NO_RETURN, max_range_m, r)
     return np.stack([rr * np.cos(angles), rr * np.sin(angles)], axis=1), kinds
 
 

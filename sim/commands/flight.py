@@ -67,11 +67,11 @@ def check_waypoints(
     map_file: MapFile,
     cfg: ScenarioConfig,
     flag: str = "--waypoints",
-    unreachable: type[Exception] = BadInputError,
+    unreachable: Callable[[str, str], Exception] = BadInputError,
 ) -> None:
     """Raise for a waypoint outside floor..ceiling (BadInputError), or inside a wall, off the
-    map, in unknown space or closer to a wall than the body's radius (``unreachable``, called
-    with ``flag`` and the message: BadInputError for waypoints, MissionError for a goal)."""
+    map, in unknown space or closer to a wall than the body's radius (``unreachable(flag,
+    message)``: BadInputError for waypoints, :func:`unreachable_goal` for a goal)."""
     from sim.world import World
 
     world = World(map_file.grid, map_file.environment)
@@ -84,16 +84,14 @@ def check_waypoints(
                 "and ceiling)"
             )  # fmt: skip
         if int(map_file.grid.state_at(np.array([x, y]))) != 0:
-            raise _unreachable(unreachable, flag, f"{where} is not in free space of the map")
+            raise unreachable(flag, f"{where} is not in free space of the map")
         if world.clearance(np.array([x, y])) < cfg.body.radius_m:
-            why = f"{where} is within {cfg.body.radius_m} m of a wall"
-            raise _unreachable(unreachable, flag, why)
+            raise unreachable(flag, f"{where} is within {cfg.body.radius_m} m of a wall")
 
 
-def _unreachable(kind: type[Exception], flag: str, message: str) -> Exception:
-    """The error of a place the vehicle cannot be: bad input, or a mission that cannot be
-    flown (MissionError takes one message)."""
-    return kind(flag, message) if kind is BadInputError else kind(f"{flag}: {message}")
+def unreachable_goal(flag: str, message: str) -> MissionError:
+    """The error of a goal the vehicle cannot be at: a mission that cannot be flown (exit 3)."""
+    return MissionError(f"{flag}: {message}")
 
 
 def flight_heights(map_file: MapFile) -> tuple[float, float]:
@@ -139,10 +137,6 @@ def prepare(
         {"lidar": args.lidar, "vehicle": args.vehicle, "seed": args.seed,
          "localization": localization},
     )  # fmt: skip
-    if cfg.vehicle is not None:
-        from sim.profiles import load_profile
-
-        load_profile(cfg.vehicle)
     lo, hi = flight_heights(map_file)
     if not lo <= cfg.mission.cruise_z_m <= hi:
         raise BadInputError(
@@ -314,7 +308,7 @@ def run_goto(args: argparse.Namespace) -> int:
     map_file, cfg, start = prepare(args, args.localization)
     g = parse_floats(args.goal, "--goal", 2, 3)
     goal = np.array([g[0], g[1], g[2] if len(g) > 2 else cfg.mission.cruise_z_m])
-    check_waypoints(goal[None, :], map_file, cfg, flag="--goal", unreachable=MissionError)
+    check_waypoints(goal[None, :], map_file, cfg, flag="--goal", unreachable=unreachable_goal)
     cfg.mission = _with_cruise(cfg, goal[2])
     task = GotoTask(goal)
     if cfg.localization == "map":  # the goal must be reachable on the known map: say so now

@@ -17,7 +17,15 @@ import numpy as np
 from maps.errors import BadInputError
 from maps.io import write_map
 from nav.slam.carmen import CarmenLog, read_carmen
-from nav.slam.offline import SlamConfig, SlamResult, align_se2, ate_rmse, run_slam
+from nav.slam.mapper import WALL
+from nav.slam.offline import (
+    SlamConfig,
+    SlamResult,
+    align_se2,
+    ate_rmse,
+    beam_kinds,
+    run_slam,
+)
 from sim.output import check_output_dir, staged_output_dir
 
 
@@ -128,7 +136,8 @@ def _check_matchable(log: CarmenLog, cfg: SlamConfig, src: str) -> None:
     SLAM's range: a log of 1-beam scans, of zeros or of max-range readings gave a
     stationary trajectory and an empty map with exit 0."""
     good = sum(
-        int(np.count_nonzero((r >= cfg.min_range_m) & (r < cfg.max_range_m))) >= MIN_RETURNS
+        int(np.count_nonzero(beam_kinds(r, cfg.min_range_m, cfg.max_range_m) == WALL))
+        >= MIN_RETURNS
         for r in log.ranges
     )
     if good < 2:
