@@ -262,13 +262,56 @@ def describe_yaml_error(exc: yaml.YAMLError) -> tuple[str, str | None]:
     """(what is wrong, "line N" or None) of a PyYAML error, for a one-line message."""
     mark = getattr(exc, "problem_mark", None)
     where = f"line {mark.line + 1}" if mark is not None else None
-    return getattr(exc, "problem", None) or type(exc).__name__, where
+    problem = getattr(exc, "problem", None) or type(exc).__name__
+    if mark is not None and _indented_by_tab(mark.buffer, mark.line):
+        problem = "a tab indents the line (YAML indents with spaces)"
+    return problem, where
+
+
+def _indented_by_tab(buffer: str | None, line: int) -> bool:
+    """True when line ``line`` (0-based) of ``buffer`` has a tab in its indentation."""
+    if not buffer:
+        return False
+    lines = buffer.split("\n")
+    text = lines[line] if line < len(lines) else ""
+    return "\t" in text[: len(text) - len(text.lstrip(" \t"))]
+
+
+def _tabs_to_spaces(line: str) -> str:
+    """``line`` with each tab after its indentation and outside quoted scalars made a space
+    (a quote opens a scalar only where one can start: ``it's`` in a plain scalar does not)."""
+    body = line.lstrip(" \t")
+    out = [line[: len(line) - len(body)]]
+    quote, escaped, prev = "", False, ""  # prev: the last non-blank character outside quotes
+    for ch in body:
+        if quote:
+            quote = "" if ch == quote and not escaped else quote
+            escaped = quote == '"' and ch == "\\" and not escaped
+        elif ch in "'\"" and prev in ("", ":", "[", "{", ",", "-", "?"):
+            quote = ch
+        elif ch not in " \t":
+            prev = ch
+        out.append(" " if ch == "\t" and not quote else ch)
+    return "".join(out)
 
 
 def safe_load_unique(text: str) -> Any:
     """``yaml.safe_load`` that raises ``yaml.YAMLError`` (with the line) on a duplicate key;
-    for every YAML file a user writes (maps, configs, vehicle profiles)."""
-    return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
+    for every YAML file a user writes (maps, configs, vehicle profiles).
+
+    A tab that separates tokens (``resolution:<TAB>0.05``) is read as a space, as ROS's
+    yaml-cpp reads it; PyYAML refuses it. Only text PyYAML refuses is read that way, so a
+    document PyYAML accepts is never changed. A tab in a line's indentation stays an error."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.scanner.ScannerError:
+        if "\t" not in text:
+            raise
+        spaced = "\n".join(_tabs_to_spaces(line) for line in text.split("\n"))
+        if spaced == text:
+            raise
+        # the error now is the document's own, with its tabs read as spaces (same lines)
+        return yaml.load(spaced, Loader=_UniqueKeyLoader)  # noqa: S506
 
 
 def _load_yaml_mapping(path: Path) -> dict[str, Any]:

@@ -135,6 +135,9 @@ class Replay:
     """A recorded run read back from ``replay.npz``: frames by index, maps by stamp."""
 
     def __init__(self, path: Path) -> None:
+        if Path(path).is_file() and not zipfile.is_zipfile(path):
+            # np.load would read it as a pickle and refuse it as "pickled data"
+            raise BadInputError(str(path), "not a quadnav replay (not an .npz archive)")
         try:
             data = np.load(path, allow_pickle=False)
             self._d = {k: data[k] for k in data.files}

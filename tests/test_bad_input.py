@@ -218,6 +218,13 @@ CASES = [
     ),
     ("seed-negative", lambda d: _fly("office", "--seed", "-1"), "--seed: must be >= 0"),
     (
+        "speed-without-viewer",
+        lambda d: _fly("office", "--speed", "5"),
+        "--speed: sets up the live viewer; give --viewer too",
+    ),  # fmt: skip
+    ("port-without-viewer", lambda d: _fly("office", "--port", "9000"), "--port: sets up"),
+    ("speed-zero", lambda d: _fly("office", "--viewer", "--speed", "0"), "--speed: must be > 0"),
+    (
         "map-yaml-duplicate-key",
         lambda d: _fly(
             str(

@@ -48,6 +48,7 @@ def test_slam_writes_whole_outputs(tmp_path: Path) -> None:
     m = json.loads((out / "metrics.json").read_text())
     assert m["scans"] == len(truth)
     assert m["ate_rmse_m"] < 0.03
+    assert m["stamps_back"] == 0
     tum = np.loadtxt(out / "estimate.tum")
     assert tum.shape == (len(truth), 8)
     assert np.allclose(np.linalg.norm(tum[:, 4:], axis=1), 1.0)
@@ -55,6 +56,16 @@ def test_slam_writes_whole_outputs(tmp_path: Path) -> None:
     assert set(np.unique(img)) <= {0, 205, 254}
     assert (img == 0).sum() > 100 and (img == 254).sum() > 1000
     assert "trinary" in (out / "map.yaml").read_text()
+
+
+def test_stamps_going_back_are_counted_and_warned(capsys: pytest.CaptureFixture[str]) -> None:
+    from sim.commands.slam import _stamps_back
+
+    assert _stamps_back(np.array([0.0, 1.0, 0.5, 2.0, 1.9, 3.0]), "x.log") == 2
+    err = capsys.readouterr().err
+    assert "x.log: 2 scans' time stamps go back (the first, scan 3 of 6, by 0.500 s)" in err
+    assert _stamps_back(np.array([0.0, 1.0, 1.0, 2.0]), "y.log") == 0  # ties are in order
+    assert capsys.readouterr().err == ""
 
 
 def test_bad_inputs_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -265,6 +265,24 @@ def test_numeric_strings_are_accepted_like_yaml_cpp(tmp_path: Path) -> None:
     assert read_map(tmp_path / "m.yaml").grid.resolution == 0.05
 
 
+def test_tabs_between_tokens_are_read_as_spaces_like_yaml_cpp(tmp_path: Path) -> None:
+    cv2.imwrite(str(tmp_path / "m.pgm"), IMG)
+    (tmp_path / "m.yaml").write_text(
+        "image:\tm.pgm\nresolution:\t0.05\norigin: [1.5,\t-2, 0]\nnegate: 0\n"
+        "occupied_thresh: 0.65 \t# a comment\nfree_thresh: 0.196\n"
+    )
+    m = read_map(tmp_path / "m.yaml")
+    assert m.grid.resolution == 0.05 and m.grid.origin[:2] == (1.5, -2.0)
+    assert m.grid.occupied_thresh == 0.65
+
+
+def test_tab_indentation_is_refused_naming_the_line(tmp_path: Path) -> None:
+    cv2.imwrite(str(tmp_path / "m.pgm"), IMG)
+    (tmp_path / "m.yaml").write_text("image: m.pgm\nresolution: 0.05\n\torigin: [0, 0, 0]\n")
+    with pytest.raises(BadInputError, match="line 3.*a tab indents the line"):
+        read_map(tmp_path / "m.yaml")
+
+
 def test_quadnav_section_is_parsed(tmp_path: Path) -> None:
     cv2.imwrite(str(tmp_path / "m.pgm"), IMG)
     q = {

@@ -52,7 +52,11 @@ def test_replay_round_trip(tmp_path):
 def test_not_a_replay(tmp_path):
     p = tmp_path / "replay.npz"
     p.write_text("garbage")
-    with pytest.raises(BadInputError, match="replay"):
+    with pytest.raises(BadInputError, match="not a quadnav replay \\(not an .npz archive\\)"):
+        Replay(p)
+    np.save(p.with_suffix(".npy"), np.zeros(3))  # an array, but not an archive
+    p.write_bytes(p.with_suffix(".npy").read_bytes())
+    with pytest.raises(BadInputError, match="not an .npz archive"):
         Replay(p)
 
 

@@ -119,17 +119,34 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="show the run live in the browser (ground station); Ctrl-C ends it",
     )
-    p.add_argument("--host", default="127.0.0.1", help="viewer interface (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=8080, help="viewer port (default 8080)")
-    p.add_argument("--speed", type=float, default=1.0,
+    p.add_argument("--host", default=None, help="viewer interface (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="viewer port (default 8080)")
+    p.add_argument("--speed", type=float, default=None,
                    help="viewer pacing: simulated s per wall s (default 1)")  # fmt: skip
+
+
+_VIEWER_DEFAULTS = {"host": "127.0.0.1", "port": 8080, "speed": 1.0}
+
+
+def _check_viewer_options(args: argparse.Namespace) -> None:
+    """The viewer's options need ``--viewer`` (a run without it ignored them); fills in
+    their defaults."""
+    for name, default in _VIEWER_DEFAULTS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, default)
+        elif not args.viewer:
+            raise BadInputError(f"--{name}", "sets up the live viewer; give --viewer too")
+    if not args.speed > 0:
+        raise BadInputError("--speed", f"must be > 0, got {args.speed}")
 
 
 def prepare(
     args: argparse.Namespace, localization: str | None
 ) -> tuple[MapFile, ScenarioConfig, tuple[float, float, float]]:
-    """Validate the common inputs: the map, the configuration, the start."""
+    """Validate the common inputs: the map, the configuration, the start, the viewer's
+    options."""
     check_output_dir(args.out)
+    _check_viewer_options(args)
     parse_faults(getattr(args, "fault", None))  # validate before any work
     map_file = read_map(resolve_map(args.map))
     cfg = load_config(
@@ -244,8 +261,6 @@ def _run_with_viewer(
     ground after landing, ready for ground-station commands."""
     from sim.viewer.live import LiveViewer
 
-    if not args.speed > 0:
-        raise BadInputError("--speed", f"must be > 0, got {args.speed}")
     viewer = LiveViewer(host=args.host, port=args.port, speed=args.speed)
     stop = threading.Event()
 

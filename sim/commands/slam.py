@@ -148,6 +148,22 @@ def _check_matchable(log: CarmenLog, cfg: SlamConfig, src: str) -> None:
         )
 
 
+def _stamps_back(stamps: np.ndarray, src: str) -> int:
+    """The number of scans stamped before the scan ahead of them in the log, with a warning
+    on stderr when there are any (the Intel log has 4, by up to 0.86 s). The SLAM takes the
+    scans in the log's order, and estimate.tum keeps it."""
+    step = np.diff(np.asarray(stamps, dtype=float))
+    back = np.flatnonzero(step < 0.0)
+    if back.size:
+        k = int(back[0])
+        sys.stderr.write(
+            f"quadnav: warning: {src}: {back.size} scans' time stamps go back (the first, scan "
+            f"{k + 2} of {step.size + 1}, by {-step[k]:.3f} s); estimate.tum keeps the log's "
+            "order\n"
+        )
+    return int(back.size)
+
+
 def run(args: argparse.Namespace) -> int:
     """Read the log, run the SLAM, write the outputs whole."""
     check_output_dir(args.out)
@@ -163,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
         )
     if isinstance(log, CarmenLog):
         _check_matchable(log, cfg, args.log)
+    stamps_back = _stamps_back(log.stamps, args.log)
     progress = None
     if not args.no_progress:
         from tqdm import tqdm
@@ -189,6 +206,7 @@ def run(args: argparse.Namespace) -> int:
         "nodes": result.n_nodes,
         "loop_closures": result.n_loop_closures,
         "match_failures": result.n_match_failures,
+        "stamps_back": stamps_back,
     }
     ref = log.poses if log.has_reference() else None
     if ref is not None:
