@@ -170,7 +170,7 @@ CASES = [
     (
         "carmen-gzip-of-nothing",
         lambda d: ["slam", str(_write(d / "empty.gz", gzip.compress(b"")))],
-        "no FLASER",
+        "no laser scan",
     ),  # fmt: skip
     # ---- flags
     ("fault-unknown", lambda d: _fly("office", "--fault", "gps-loss@1-2"), "known:"),

@@ -14,13 +14,17 @@ from nav.slam.matcher import raycast_occupied, synthetic_room
 from sim.cli import main
 
 
-def _synthetic_log(path: Path, n: int = 60) -> np.ndarray:
+def _synthetic_log(path: Path, n: int = 60, kind: str = "FLASER") -> np.ndarray:
     """Drive 3/4 of an ellipse in the room's left part (about 0.2 m steps), write FLASER lines
-    with the true poses as the reference; returns the (n, 3) true poses."""
+    (181 beams over 180 deg) or ROBOTLASER1 lines (a 240-deg scanner of 8 m, 241 beams) with
+    the true poses as the reference; returns the (n, 3) true poses."""
     res = 0.05
     occ, org = synthetic_room(res)
     rng = np.random.default_rng(7)
-    angles = CarmenLog.beam_angles(181)
+    wide = np.radians(240.0)
+    angles = (
+        CarmenLog.beam_angles(181) if kind == "FLASER" else np.linspace(-wide / 2, wide / 2, 241)
+    )
     t = np.linspace(0.0, 1.5 * np.pi, n)
     xs = 2.0 + 1.0 * np.cos(t)
     ys = 4.0 + 2.5 * np.sin(t)
@@ -30,10 +34,16 @@ def _synthetic_log(path: Path, n: int = 60) -> np.ndarray:
     for k, p in enumerate(poses):
         r = raycast_occupied(occ, res, org, p, angles, 8.0)
         r = np.where(np.isfinite(r), r + rng.normal(0, 0.005, r.shape), 81.91)
-        vals = " ".join(f"{v:.3f}" for v in r)
         pose = f"{p[0]:.4f} {p[1]:.4f} {p[2]:.5f}"
+        stamp = f"{0.1 * k + 0.05:.3f}"
         lines.append(f"ODOM 0 0 0 0 0 0 {0.1 * k:.3f} host {0.1 * k:.3f}")
-        lines.append(f"FLASER 181 {vals} {pose} {pose} {0.1 * k + 0.05:.3f} host 0")
+        if kind == "FLASER":
+            vals = " ".join(f"{v:.3f}" for v in r)
+            lines.append(f"FLASER 181 {vals} {pose} {pose} {stamp} host 0")
+        else:
+            vals = " ".join(f"{v:.3f}" for v in np.minimum(r, 8.0))
+            head = f"ROBOTLASER1 1 {-wide / 2:.6f} {wide:.6f} {wide / 240:.8f} 8.0 0.01 0"
+            lines.append(f"{head} 241 {vals} 0 {pose} {pose} 0 0 0 0 0 {stamp} host 0")
     path.write_text("\n".join(lines) + "\n")
     return poses
 
@@ -56,6 +66,15 @@ def test_slam_writes_whole_outputs(tmp_path: Path) -> None:
     assert set(np.unique(img)) <= {0, 205, 254}
     assert (img == 0).sum() > 100 and (img == 254).sum() > 1000
     assert "trinary" in (out / "map.yaml").read_text()
+
+
+def test_slam_on_robotlaser1_uses_the_scans_geometry(tmp_path: Path) -> None:
+    log = tmp_path / "wide.log"
+    truth = _synthetic_log(log, kind="ROBOTLASER1")
+    out = tmp_path / "out"
+    assert main(["slam", str(log), "--out", str(out), "--no-progress"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["scans"] == len(truth) and m["ate_rmse_m"] < 0.03
 
 
 def test_stamps_going_back_are_counted_and_warned(capsys: pytest.CaptureFixture[str]) -> None:

@@ -76,10 +76,63 @@ def test_malformed_lines_name_file_and_line(tmp_path: Path, bad: str, line: int)
     assert str(p) in str(exc.value)
 
 
+# the newer logger: each scan as RAWLASER1 and ROBOTLASER1 (and FLASER); a 270-deg Hokuyo
+# of 5 beams (start -135 deg, 67.5 deg apart, 30 m), 2 remissions, the laser 0.1 m ahead
+NEW_LOG = """\
+# message formats defined: PARAM SYNC ODOM RAWLASER1 ROBOTLASER1 FLASER
+RAWLASER1 2 -2.356194 4.712389 1.178097 30.0 0.01 0 5 1.0 1.5 30.0 2.5 3.0 2 7 8 1.050 h 1.051
+ROBOTLASER1 2 -2.356194 4.712389 1.178097 30.0 0.01 0 5 1.0 1.5 30.0 2.5 3.0 2 7 8 \
+0.6 0.25 0.1 0.5 0.25 0.1 0.2 0.01 0.5 0.3 0.1 1.050 h 1.051
+FLASER 5 1.0 1.5 30.0 2.5 3.0 0.5 0.25 0.1 0.5 0.25 0.1 1.050 h 1.051
+RAWLASER1 2 -2.356194 4.712389 1.178097 30.0 0.01 0 5 1.1 1.6 2.1 2.6 3.1 0 1.250 h 1.251
+ROBOTLASER1 2 -2.356194 4.712389 1.178097 30.0 0.01 0 5 1.1 1.6 2.1 2.6 3.1 0 \
+0.7 0.3 0.12 0.6 0.3 0.12 0.2 0.01 0.5 0.3 0.1 1.250 h 1.251
+FLASER 5 1.1 1.6 2.1 2.6 3.1 0.6 0.3 0.12 0.6 0.3 0.12 1.250 h 1.251
+"""
+
+
+def test_robotlaser1_scans_have_their_own_geometry_and_the_laser_pose(tmp_path: Path) -> None:
+    log = read_carmen(_write(tmp_path, NEW_LOG))
+    assert log.kind == "ROBOTLASER1" and len(log) == 2  # not 4 or 6: one kind of message
+    assert np.allclose(log.angles(0), np.radians([-135.0, -67.5, 0.0, 67.5, 135.0]), atol=1e-6)
+    assert np.allclose(log.poses, [[0.6, 0.25, 0.1], [0.7, 0.3, 0.12]])  # the laser's
+    assert np.allclose(log.odom_poses, [[0.5, 0.25, 0.1], [0.6, 0.3, 0.12]])  # the robot's
+    assert np.allclose(log.stamps, [1.05, 1.25]) and np.all(log.range_max == 30.0)
+    scan = log.scan(0)
+    assert np.isnan(scan.ranges[2]) and scan.ranges[1] == pytest.approx(1.5)  # 30 m: none
+    assert scan.angles[-1] == pytest.approx(np.radians(135.0), abs=1e-6)
+
+
+def test_rawlaser1_alone_gives_scans_without_a_reference(tmp_path: Path) -> None:
+    raw = "\n".join(ln for ln in NEW_LOG.splitlines() if ln.startswith(("#", "RAWLASER1")))
+    log = read_carmen(_write(tmp_path, raw + "\n"))
+    assert log.kind == "RAWLASER1" and len(log) == 2 and not log.has_reference()
+    assert np.allclose(log.ranges[1], [1.1, 1.6, 2.1, 2.6, 3.1])
+    flaser = "\n".join(ln for ln in NEW_LOG.splitlines() if not ln.startswith("ROBOTLASER1"))
+    assert read_carmen(_write(tmp_path, flaser + "\n", "f.log")).kind == "FLASER"
+
+
+@pytest.mark.parametrize(
+    ("bad", "what"),
+    [
+        ("ROBOTLASER1 2 -2.3 4.7 1.17 30 0.01 0 5 1 2 3 4 5 0 0.6 0.25 0.1 0.5 1.0 h 1", "fields"),
+        ("ROBOTLASER1 2 -2.3 4.7 0 30 0.01 0 2 1 2 0 0 0 0 0 0 0 0 0 0 0 0 1.0 h 1", "resolution"),
+        ("RAWLASER1 2 -2.3 4.7 1.17 30 0.01 0 3 1 2 3 -1 1.0 h 1", "remission"),
+        ("RAWLASER1 2 -2.3 4.7 1.17 30 0.01 0 3 1 -2 3 0 1.0 h 1", "negative range"),
+        ("RAWLASER1 2 -2.3 4.7 1.17 30 0.01 0 3 1 2 nan 0 1.0 h 1", "non-finite"),
+    ],
+)
+def test_malformed_laser1_lines_name_the_line(tmp_path: Path, bad: str, what: str) -> None:
+    p = _write(tmp_path, "# log\n" + bad + "\n")
+    with pytest.raises(BadInputError, match=what) as exc:
+        read_carmen(p)
+    assert exc.value.field == "line 2"
+
+
 def test_missing_file_and_no_scans(tmp_path: Path) -> None:
     with pytest.raises(BadInputError, match="no such file"):
         read_carmen(tmp_path / "nope.log")
-    with pytest.raises(BadInputError, match="no FLASER"):
+    with pytest.raises(BadInputError, match="no laser scan"):
         read_carmen(_write(tmp_path, "# empty\nPARAM a 1 host 0\n"))
     bad_gz = tmp_path / "broken.gz"
     bad_gz.write_bytes(b"\x1f\x8b\x08\x00garbage")

@@ -6,10 +6,21 @@ Messages used (one a line, space separated):
   logger_timestamp``: a front laser scan of n ranges [m], beams evenly spread over 180 deg
   from -90 to +90 deg, and the robot pose at the scan (in the SLAM-corrected logs a
   reference trajectory, not odometry);
+- ``ROBOTLASER1 laser_type start_angle fov angular_resolution max_range accuracy
+  remission_mode n r_1 .. r_n m v_1 .. v_m laser_x laser_y laser_theta robot_x robot_y
+  robot_theta tv rv forward_safety side_safety turn_axis ipc_timestamp hostname
+  logger_timestamp`` (the newer logger's front laser): beam i at ``start_angle + i *
+  angular_resolution`` [rad], readings at or beyond ``max_range`` [m] are no return; the
+  laser pose is the reference (the SLAM tracks the laser);
+- ``RAWLASER1 laser_type start_angle fov angular_resolution max_range accuracy
+  remission_mode n r_1 .. r_n m v_1 .. v_m ipc_timestamp hostname logger_timestamp``: the
+  same scan without a pose;
 - ``ODOM x y theta tv rv accel ipc_timestamp hostname logger_timestamp``.
 
+A log's scans are one kind of message: ROBOTLASER1 when it has any (the newer logger writes
+each scan as RAWLASER1 and ROBOTLASER1 too, and often FLASER), else FLASER, else RAWLASER1.
 ``PARAM``, ``NEFF``, ``SYNC``, other message types and ``#`` comments are skipped. A malformed
-FLASER or ODOM line raises :class:`maps.errors.BadInputError` naming the file and line.
+line of a kind used raises :class:`maps.errors.BadInputError` naming the file and line.
 """
 
 from __future__ import annotations
@@ -25,6 +36,7 @@ from maps.errors import BadInputError
 from nav.msgs import LaserScan
 
 FLASER_FOV_RAD = math.pi  # [rad] FLASER beams span 180 deg
+SCAN_KINDS = ("ROBOTLASER1", "FLASER", "RAWLASER1")  # the first a log has gives its scans
 
 
 @dataclass
@@ -34,9 +46,13 @@ class CarmenLog:
     path: str
     stamps: np.ndarray  # (S,) ipc timestamps of the scans [s]
     ranges: list[np.ndarray]  # S arrays (n_k,) of ranges [m]
-    poses: np.ndarray  # (S, 3) the FLASER pose x [m], y [m], theta [rad]
-    odom_poses: np.ndarray  # (S, 3) the FLASER odom_x, odom_y, odom_theta [m, m, rad]
+    poses: np.ndarray  # (S, 3) the reference pose x [m], y [m], theta [rad] (zeros: none)
+    odom_poses: np.ndarray  # (S, 3) the message's odometry pose [m, m, rad] (zeros: none)
     odom: np.ndarray  # (M, 4) ODOM messages: t [s], x [m], y [m], theta [rad]
+    angle_min: np.ndarray  # (S,) first beam's angle in the laser frame [rad]
+    angle_increment: np.ndarray  # (S,) angle between beams [rad]
+    range_max: np.ndarray  # (S,) readings at or beyond are no return [m] (inf: none given)
+    kind: str = "FLASER"  # the message the scans came from (SCAN_KINDS)
 
     def __len__(self) -> int:
         return len(self.ranges)
@@ -48,16 +64,26 @@ class CarmenLog:
             return np.zeros(1)
         return -0.5 * FLASER_FOV_RAD + FLASER_FOV_RAD * np.arange(n) / (n - 1)
 
+    def angles(self, k: int) -> np.ndarray:
+        """(n_k,) beam angles of scan k in the laser frame [rad]."""
+        n = self.ranges[k].shape[0]
+        if self.kind == "FLASER":
+            return self.beam_angles(n)
+        return float(self.angle_min[k]) + float(self.angle_increment[k]) * np.arange(n)
+
     def scan(self, k: int, range_max_m: float = 80.0) -> LaserScan:  # [m] ranges above: none
-        """Scan k as a nav.msgs.LaserScan (ranges >= range_max_m become nan, no return)."""
+        """Scan k as a nav.msgs.LaserScan (ranges at or beyond ``range_max_m``, or the scan's
+        own maximum, become nan: no return)."""
         r = self.ranges[k].astype(float)
-        n = r.size
-        r = np.where(r >= range_max_m, np.nan, r)
-        inc = FLASER_FOV_RAD / (n - 1) if n > 1 else 0.0
-        return LaserScan(float(self.stamps[k]), -0.5 * FLASER_FOV_RAD, inc, 0.0, range_max_m, r)
+        top = min(range_max_m, float(self.range_max[k]))
+        r = np.where(r >= top, np.nan, r)
+        return LaserScan(
+            float(self.stamps[k]), float(self.angle_min[k]), float(self.angle_increment[k]),
+            0.0, top, r,
+        )  # fmt: skip
 
     def has_reference(self) -> bool:
-        """True when the FLASER poses carry a trajectory (not all zero)."""
+        """True when the scans' poses carry a trajectory (not all zero)."""
         return bool(len(self) and np.abs(self.poses).sum() > 0)
 
     def has_odometry(self) -> bool:
@@ -76,22 +102,99 @@ def _open_text(path: str):
     return open(path, encoding="utf-8", errors="replace")
 
 
+class _Scans:
+    """The scans of one message kind as read: columns of the future :class:`CarmenLog`."""
+
+    def __init__(self) -> None:
+        self.stamps: list[float] = []
+        self.ranges: list[np.ndarray] = []
+        self.poses: list[tuple[float, float, float]] = []
+        self.odom_poses: list[tuple[float, float, float]] = []
+        self.geometry: list[tuple[float, float, float]] = []  # angle_min, increment, range_max
+
+    def add(self, ranges, pose, odom_pose, geometry, stamp) -> None:  # noqa: ANN001
+        self.ranges.append(ranges.astype(np.float32))
+        self.poses.append(pose)
+        self.odom_poses.append(odom_pose)
+        self.geometry.append(geometry)
+        self.stamps.append(stamp)
+
+
+_NO_POSE = (0.0, 0.0, 0.0)
+
+
+def _flaser(tok: list[str]) -> tuple:
+    """(ranges, pose, odometry pose, geometry, stamp) of a FLASER line's tokens."""
+    n = int(tok[1])
+    if n < 1:
+        raise ValueError(f"the beam count must be at least 1, got {n}")
+    if len(tok) < 2 + n + 7:
+        raise ValueError(f"{n} beams need at least {2 + n + 7} fields, got {len(tok)}")
+    r = np.array(tok[2 : 2 + n], dtype=float)
+    x, y, th, ox, oy, oth, ts = (float(v) for v in tok[2 + n : 2 + n + 7])
+    inc = FLASER_FOV_RAD / (n - 1) if n > 1 else 0.0
+    return r, (x, y, th), (ox, oy, oth), (-0.5 * FLASER_FOV_RAD, inc, math.inf), ts
+
+
+def _laser1(tok: list[str]) -> tuple:
+    """(ranges, pose, odometry pose, geometry, stamp) of a ROBOTLASER1 or RAWLASER1 line's
+    tokens (a RAWLASER1 has no pose: zeros)."""
+    start, _fov, inc, max_range = (float(v) for v in tok[2:6])
+    n = int(tok[8])
+    if n < 1:
+        raise ValueError(f"the beam count must be at least 1, got {n}")
+    if not (math.isfinite(inc) and inc > 0.0):
+        raise ValueError(f"the angular resolution must be > 0, got {tok[4]}")
+    if not max_range > 0.0:
+        raise ValueError(f"the maximum range must be > 0, got {tok[5]}")
+    r = np.array(tok[9 : 9 + n], dtype=float)
+    if len(r) < n:
+        raise ValueError(f"{n} beams, got {len(r)} ranges")
+    m = int(tok[9 + n])
+    if m < 0:
+        raise ValueError(f"the remission count must be >= 0, got {m}")
+    j = 10 + n + m  # past the remissions
+    robot = tok[0] == "ROBOTLASER1"
+    need = j + (12 if robot else 1)
+    if len(tok) < need:
+        raise ValueError(
+            f"{n} beams and {m} remissions need at least {need} fields, got {len(tok)}"
+        )
+    if robot:
+        laser = tuple(float(v) for v in tok[j : j + 3])
+        odom = tuple(float(v) for v in tok[j + 3 : j + 6])
+        ts = float(tok[j + 11])
+    else:
+        laser, odom, ts = _NO_POSE, _NO_POSE, float(tok[j])
+    return r, laser, odom, (start, inc, max_range), ts
+
+
+_PARSERS = {"FLASER": _flaser, "ROBOTLASER1": _laser1, "RAWLASER1": _laser1}
+
+
+def _check_scan(path: str, kind: str, parsed: tuple, lineno: int) -> None:
+    """BadInputError unless a parsed scan's numbers are finite and its ranges >= 0."""
+    r, pose, odom, geometry, ts = parsed
+    vals = (*pose, *odom, *geometry[:2], ts)
+    if not (np.isfinite(r).all() and all(math.isfinite(v) for v in vals)):
+        raise BadInputError(path, f"{kind} with a non-finite value", f"line {lineno}")
+    if (r < 0).any():
+        raise BadInputError(path, f"{kind} with a negative range", f"line {lineno}")
+
+
 def read_carmen(path: str | os.PathLike) -> CarmenLog:
-    """Read a CARMEN log.
+    """Read a CARMEN log: its scans of the first of :data:`SCAN_KINDS` it has, and its ODOM.
 
     Raises
     ------
     BadInputError
-        The file cannot be read, a FLASER/ODOM line is malformed (field ``line N``), or the
-        log has no FLASER scan.
+        The file cannot be read, a scan or ODOM line is malformed (field ``line N``), or the
+        log has no laser scan.
     """
     path = str(path)
     if not os.path.isfile(path):
         raise BadInputError(path, "no such file; pass a CARMEN .log/.clf/.gz log")
-    stamps: list[float] = []
-    ranges: list[np.ndarray] = []
-    poses: list[tuple[float, float, float]] = []
-    odom_poses: list[tuple[float, float, float]] = []
+    scans = {kind: _Scans() for kind in SCAN_KINDS}
     odom: list[tuple[float, float, float, float]] = []
     try:
         with _open_text(path) as f:
@@ -100,32 +203,15 @@ def read_carmen(path: str | os.PathLike) -> CarmenLog:
                 if not tok or tok[0].startswith("#"):
                     continue
                 kind = tok[0]
-                if kind == "FLASER":
+                if kind in _PARSERS:
                     try:
-                        n = int(tok[1])
-                        if n < 1:
-                            raise ValueError(f"the beam count must be at least 1, got {n}")
-                        if len(tok) < 2 + n + 7:
-                            raise ValueError(
-                                f"{n} beams need at least {2 + n + 7} fields, got {len(tok)}"
-                            )
-                        r = np.array(tok[2 : 2 + n], dtype=float)
-                        x, y, th, ox, oy, oth, ts = (float(v) for v in tok[2 + n : 2 + n + 7])
+                        parsed = _PARSERS[kind](tok)
                     except (ValueError, IndexError) as exc:
                         raise BadInputError(
-                            path, f"malformed FLASER message ({exc})", f"line {lineno}"
+                            path, f"malformed {kind} message ({exc})", f"line {lineno}"
                         ) from None
-                    vals = (x, y, th, ox, oy, oth, ts)
-                    if not (np.isfinite(r).all() and all(math.isfinite(v) for v in vals)):
-                        raise BadInputError(
-                            path, "FLASER with a non-finite value", f"line {lineno}"
-                        )
-                    if (r < 0).any():
-                        raise BadInputError(path, "FLASER with a negative range", f"line {lineno}")
-                    ranges.append(r.astype(np.float32))
-                    poses.append((x, y, th))
-                    odom_poses.append((ox, oy, oth))
-                    stamps.append(ts)
+                    _check_scan(path, kind, parsed, lineno)
+                    scans[kind].add(*parsed)
                 elif kind == "ODOM":
                     try:
                         if len(tok) < 8:
@@ -141,13 +227,22 @@ def read_carmen(path: str | os.PathLike) -> CarmenLog:
         raise BadInputError(path, f"cannot read the log: {exc}") from None
     except UnicodeDecodeError as exc:
         raise BadInputError(path, f"not a text log: {exc}") from None
-    if not ranges:
-        raise BadInputError(path, "no FLASER scan in the log; is it a CARMEN laser log?")
+    kind = next((k for k in SCAN_KINDS if scans[k].ranges), None)
+    if kind is None:
+        raise BadInputError(
+            path, "no laser scan (FLASER, ROBOTLASER1, RAWLASER1) in the log; is it a CARMEN log?"
+        )
+    got = scans[kind]
+    geometry = np.array(got.geometry, dtype=float).reshape(-1, 3)
     return CarmenLog(
         path=path,
-        stamps=np.array(stamps),
-        ranges=ranges,
-        poses=np.array(poses).reshape(-1, 3),
-        odom_poses=np.array(odom_poses).reshape(-1, 3),
+        stamps=np.array(got.stamps),
+        ranges=got.ranges,
+        poses=np.array(got.poses).reshape(-1, 3),
+        odom_poses=np.array(got.odom_poses).reshape(-1, 3),
         odom=np.array(odom, dtype=float).reshape(-1, 4),
+        angle_min=geometry[:, 0],
+        angle_increment=geometry[:, 1],
+        range_max=geometry[:, 2],
+        kind=kind,
     )

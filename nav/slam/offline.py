@@ -575,13 +575,14 @@ def run_slam(
     t0 = time.perf_counter()
     slam = SubmapSlam(cfg)
     odom = _odom_at(log.odom, log.stamps) if use_odometry and log.has_odometry() else None
-    angle_cache: dict[int, np.ndarray] = {}
+    angle_cache: dict[tuple[int, float, float], np.ndarray] = {}
     for k in range(len(log)):
         r = log.ranges[k]
-        n = r.size
-        if n not in angle_cache:
-            angle_cache[n] = CarmenLog.beam_angles(n)
-        pts, kinds = scan_points(r, angle_cache[n], cfg.min_range_m, cfg.max_range_m)
+        key = (r.size, float(log.angle_min[k]), float(log.angle_increment[k]))
+        if key not in angle_cache:
+            angle_cache[key] = log.angles(k)
+        top = min(cfg.max_range_m, float(log.range_max[k]))
+        pts, kinds = scan_points(r, angle_cache[key], cfg.min_range_m, top)
         delta = relative_pose(odom[k - 1], odom[k]) if odom is not None and k > 0 else None
         slam.add_scan(float(log.stamps[k]), pts, kinds, delta)
         if progress is not None:

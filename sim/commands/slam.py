@@ -35,7 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "slam",
         help="offline SLAM on a CARMEN laser log or a ROS bag",
         description=(
-            "Offline submap SLAM on a CARMEN log (FLASER scans) or a ROS bag (rosbag1 file, "
+            "Offline submap SLAM on a CARMEN log (FLASER, ROBOTLASER1 or RAWLASER1 scans, "
+            "each with its own beam angles and maximum range) or a ROS bag (rosbag1 file, "
             "rosbag2 folder); laser only by default (a bag's IMU, when it has one, gives the "
             "rotation prior)."
         ),
@@ -136,9 +137,9 @@ def _check_matchable(log: CarmenLog, cfg: SlamConfig, src: str) -> None:
     SLAM's range: a log of 1-beam scans, of zeros or of max-range readings gave a
     stationary trajectory and an empty map with exit 0."""
     good = sum(
-        int(np.count_nonzero(beam_kinds(r, cfg.min_range_m, cfg.max_range_m) == WALL))
+        int(np.count_nonzero(beam_kinds(r, cfg.min_range_m, min(cfg.max_range_m, top)) == WALL))
         >= MIN_RETURNS
-        for r in log.ranges
+        for r, top in zip(log.ranges, log.range_max, strict=True)
     )
     if good < 2:
         raise BadInputError(
