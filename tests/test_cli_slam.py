@@ -59,6 +59,7 @@ def test_slam_writes_whole_outputs(tmp_path: Path) -> None:
     assert m["scans"] == len(truth)
     assert m["ate_rmse_m"] < 0.03
     assert m["stamps_back"] == 0
+    assert 0.0 < m["rpe_trans_mean_m"] < 0.02 and 0.0 < m["rpe_rot_mean_deg"] < 1.0
     tum = np.loadtxt(out / "estimate.tum")
     assert tum.shape == (len(truth), 8)
     assert np.allclose(np.linalg.norm(tum[:, 4:], axis=1), 1.0)

@@ -147,3 +147,30 @@ def test_a_loop_match_far_from_the_graph_must_score_high() -> None:
     assert loop_verdict(flight, match(0.95), np.array([0.0, 0.0, 0.04]), 30.0) == "gated"
     # off by default (logs without odometry drift far between loops)
     assert loop_verdict(SlamConfig(), match(0.75), far, 30.0) == "accepted"
+
+
+def test_relative_pose_errors_known_answers() -> None:
+    from nav.slam.offline import relative_pose_errors
+
+    ref = np.column_stack([np.arange(6.0), np.zeros(6), np.zeros(6)])  # 1 m steps along x
+    # a rigid motion of the whole trajectory costs nothing (no alignment needed)
+    c, s = np.cos(0.5), np.sin(0.5)
+    moved = np.column_stack([3 + c * ref[:, 0], -2 + s * ref[:, 0], np.full(6, 0.5)])
+    trans, rot = relative_pose_errors(moved, ref)
+    assert np.allclose(trans, 0.0) and np.allclose(rot, 0.0)
+    # steps 10 % long: 0.1 m at every pair
+    trans, rot = relative_pose_errors(ref * [1.1, 1, 1], ref)
+    assert np.allclose(trans, 0.1) and np.allclose(rot, 0.0)
+    # one wrong step (0.3 m sideways and 0.2 rad at pair 2), the rest carried along with it:
+    # that pair only, and a step of 2 sees it once from each pair that spans it
+    wrong = np.vstack(
+        [ref[:3], compose(compose(ref[2], [1.0, 0.3, 0.2]), relative_pose(ref[3], ref[3:]))]
+    )
+    trans, rot = relative_pose_errors(wrong, ref)
+    assert np.allclose(trans, [0, 0, 0.3, 0, 0]) and np.allclose(rot, [0, 0, 0.2, 0, 0])
+    trans, rot = relative_pose_errors(wrong, ref, step=2)
+    assert (
+        trans[0] == pytest.approx(0.0)
+        and np.all(trans[1:3] > 0.25)
+        and np.allclose(rot, [0, 0.2, 0.2, 0])
+    )

@@ -627,3 +627,21 @@ def ate_rmse(est_xy: np.ndarray, ref_xy: np.ndarray) -> float:
     rot, t = align_se2(est_xy, ref_xy)
     err = est_xy @ rot.T + t - ref_xy
     return float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+
+
+def relative_pose_errors(
+    est: np.ndarray, ref: np.ndarray, step: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Relative pose errors of (N, 3) planar poses ``est`` against ``ref`` (x [m], y [m],
+    theta [rad]) over the pairs (i, i + step): the motion between the two in the first's
+    frame, ``d = relative_pose(p_i, p_i+step)``, and the error ``e = relative_pose(d_ref,
+    d_est)``; returns (translational ``|e_xy|`` [m], rotational ``|e_theta|`` [rad]), each
+    (N - step,). The metric of Kümmerle et al. (2009), here over the trajectory's own
+    consecutive pairs instead of their published relation files: no alignment, so a drift
+    that accumulates slowly costs little, and a wrong step costs its own size."""
+    est = np.asarray(est, dtype=float)
+    ref = np.asarray(ref, dtype=float)
+    d_est = relative_pose(est[:-step], est[step:])
+    d_ref = relative_pose(ref[:-step], ref[step:])
+    e = relative_pose(d_ref, d_est)
+    return np.hypot(e[:, 0], e[:, 1]), np.abs(e[:, 2])

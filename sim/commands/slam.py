@@ -24,6 +24,7 @@ from nav.slam.offline import (
     align_se2,
     ate_rmse,
     beam_kinds,
+    relative_pose_errors,
     run_slam,
 )
 from sim.output import check_output_dir, staged_output_dir
@@ -165,6 +166,22 @@ def _stamps_back(stamps: np.ndarray, src: str) -> int:
     return int(back.size)
 
 
+def _relative_errors(est: np.ndarray, ref: np.ndarray) -> dict[str, float]:
+    """The relative pose error between consecutive scans against the log's reference
+    (:func:`relative_pose_errors`): mean and standard deviation of the translational [m] and
+    rotational [deg] error, as SLAM papers report on these logs (Kümmerle et al. 2009)."""
+    if len(est) < 2:
+        return {}
+    trans, rot = relative_pose_errors(est, ref)
+    rot = np.degrees(rot)
+    return {
+        "rpe_trans_mean_m": round(float(trans.mean()), 4),
+        "rpe_trans_std_m": round(float(trans.std()), 4),
+        "rpe_rot_mean_deg": round(float(rot.mean()), 3),
+        "rpe_rot_std_deg": round(float(rot.std()), 3),
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     """Read the log, run the SLAM, write the outputs whole."""
     check_output_dir(args.out)
@@ -212,6 +229,7 @@ def run(args: argparse.Namespace) -> int:
     ref = log.poses if log.has_reference() else None
     if ref is not None:
         metrics["ate_rmse_m"] = round(ate_rmse(result.poses[:, :2], ref[:, :2]), 4)
+        metrics.update(_relative_errors(result.poses, ref))
     title = f"{Path(args.log).name}: {n} scans, {result.n_loop_closures} loop closures" + (
         f", ATE {metrics['ate_rmse_m']:.3f} m" if ref is not None else ""
     )
