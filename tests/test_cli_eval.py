@@ -148,3 +148,29 @@ def test_the_tour_stays_in_inflated_free_space_and_depends_on_the_seed(room):
         assert cs.path_is_free(np.vstack([start[:2], t[:, :2]]))
         legs = np.linalg.norm(np.diff(t[:, :2], axis=0), axis=1)
         assert legs.sum() > 2.0  # far-apart points, not a hop
+
+
+def test_summary_statistics_of_known_runs() -> None:
+    """Three runs with ATE 0.1, 0.2, 0.6 m and a crashed one (no ATE, no sim time): median
+    0.2, mean 0.3, max 0.6 over the three; the crashed run counts as a run and a failure.
+    (The batch tests summarize one run per block, where median, mean and max coincide.)"""
+    runs = [
+        ev.RunResult("room", 0, "", ate_rmse_m=0.1, slam_ate_rmse_m=0.5, completed=True,
+                     safe=True, sim_time_s=10.0),
+        ev.RunResult("room", 1, "", ate_rmse_m=0.6, slam_ate_rmse_m=0.1, completed=True,
+                     safe=False, collisions=2, sim_time_s=10.0),
+        ev.RunResult("office", 0, "", ate_rmse_m=0.2, slam_ate_rmse_m=0.3, completed=False,
+                     safe=True, sim_time_s=10.0, failure="battery"),
+        ev.RunResult("office", 1, "", failure="injected crash"),
+    ]  # fmt: skip
+    o = ev.summarize(runs)["overall"]
+    assert o["runs"] == 4 and o["failed_runs"] == 1
+    assert o["ate_rmse_m_median"] == pytest.approx(0.2)
+    assert o["ate_rmse_m_mean"] == pytest.approx(0.3)
+    assert o["ate_rmse_m_max"] == pytest.approx(0.6)
+    assert o["slam_ate_rmse_m_median"] == pytest.approx(0.3)
+    assert o["completion_rate"] == 0.5 and o["safe_rate"] == 0.5
+    assert o["collisions"] == 2 and o["runs_with_collisions"] == 1
+    room = ev.summarize(runs)["per_map"]["room"]
+    assert room["ate_rmse_m_median"] == pytest.approx(0.35)  # mean of the middle two of 2
+    assert math.isnan(ev.summarize(runs[3:])["overall"]["ate_rmse_m_median"])

@@ -15,7 +15,7 @@ from control.attitude import (
     quaternion_from_euler,
 )
 from control.flight_controller import FlightController
-from control.params import ControlLimits
+from control.params import AttitudeGains, ControlLimits
 from control.position import IntegralBacksteppingPosition
 from nav.msgs import Setpoint, StateEstimate
 from sim.paper import run_figure
@@ -171,3 +171,29 @@ def test_ideal_run_converges_with_mismatch(mass: float, inertia: float) -> None:
     late = run.col("t") >= 18.0
     for name in ("x", "y", "z"):
         assert np.all(np.abs(run.col(name)[late] - 1.0) < 0.05), name
+
+
+@pytest.mark.parametrize("axis", [1, 2])  # pitch (c3, c4, lam2), yaw (c5, c6, lam3)
+def test_closed_loop_pitch_and_yaw_follow_their_derived_error_dynamics(axis: int) -> None:
+    """As the roll test, for a 0.4 rad pitch or yaw error: the law inverts the rigid-body
+    model exactly, so the angle follows the linear error dynamics of that axis's gains."""
+    g = AttitudeGains()
+    c_a, c_b, lam = [(g.c1, g.c2, g.lam1), (g.c3, g.c4, g.lam2), (g.c5, g.c6, g.lam3)][axis]
+    prof = with_ideal_aerodynamics(default_profile())
+    eta0 = [0.0, 0.0, 0.0]
+    eta0[axis] = 0.4
+    veh = Vehicle(prof, quaternion=quaternion_from_euler(*eta0), floor_z=None,
+                  ideal_motors=True, rotor_speeds=(prof.hover_rotor_speed_rad_s,) * 4)  # fmt: skip
+    ctl = FlightController(prof.nominal(), attitude_gains=g, limits=ControlLimits.unbounded(),
+                           mode="attitude")  # fmt: skip
+    ctl.allocator = Allocator(ctl.params, 0.0, math.inf)
+    sp = (0.0,) * 11
+    angle = []
+    for _ in range(3000):
+        x = veh.state_tuple
+        rpy = euler_from_quaternion(*x[6:10])
+        angle.append(rpy[axis])
+        veh.step_floats(*ctl.update_euler((*x[0:6], *rpy, *x[10:13]), sp))
+    t = np.arange(3000) * 1e-3
+    expected = -_linear_error_response(c_a, c_b, lam, -0.4, t)
+    np.testing.assert_allclose(angle, expected, atol=2e-3)

@@ -604,3 +604,51 @@ def test_fading_memory_leaves_a_direction_the_refused_poses_do_not_see() -> None
     first = verdicts.index(True)
     assert 3 <= first <= 7 and not any(verdicts[:first]), verdicts  # refused, then let in
     assert ekf.state[1] > 0.05  # across the aisle the estimate took the measurement
+
+
+def _filter_at(roll: float, pitch: float, yaw: float) -> ErrorStateEkf:
+    ekf = ErrorStateEkf(EkfConfig())
+    ekf.initialize(0.0, np.array([0.0, 0.0, 1.0]), np.zeros(3),
+                   em.quat_from_euler(roll, pitch, yaw), np.eye(15) * 1e-4)  # fmt: skip
+    return ekf
+
+
+@pytest.mark.parametrize(
+    ("roll", "pitch", "yaw", "fused"),
+    [
+        (0.7, 0.0, 0.0, False),  # rolled 40 deg: beyond altimeter_max_tilt (30 deg)
+        (0.0, 0.7, 0.0, False),  # pitched 40 deg: the same tilt, about the other axis
+        (0.0, -0.7, 1.0, False),
+        (0.0, 0.0, 1.2, True),  # level at any yaw: tilt 0
+        (0.0, 0.0, -2.5, True),
+        (0.3, 0.3, 0.5, True),  # cos(tilt) = cos(0.3)^2 = 0.913 > cos(30 deg) = 0.866
+    ],
+)
+def test_the_altimeter_tilt_check_is_the_tilt_about_any_axis(roll, pitch, yaw, fused) -> None:
+    """The tilt of body z from W z has cos(tilt) = R22 = cos(roll) cos(pitch), whatever the
+    yaw: the range is fused only within altimeter_max_tilt."""
+    ekf = _filter_at(roll, pitch, yaw)
+    height = 1.0 / (np.cos(roll) * np.cos(pitch))  # the exact range: innovation 0
+    assert ekf.add_range(RangeReading(0.0, height, 0.1, 3.0)) is fused
+    h = ekf.health.altimeter
+    assert (h.accepted, h.skipped) == ((1, 0) if fused else (0, 1))
+
+
+def test_fading_memory_inflates_by_exactly_max_inflation_in_all() -> None:
+    """Poses 100 m off are refused every time. From the inflate_after_rejections-th (3rd)
+    rejection on, P is multiplied by inflation_factor (4) per rejection "up to max_inflation
+    (256) in all": 4 inflations, 4^4 = 256, then no more. Without IMU samples nothing else
+    changes P."""
+    cfg = EkfConfig()
+    defaults = (cfg.inflate_after_rejections, cfg.inflation_factor, cfg.max_inflation)
+    assert defaults == (3, 4.0, 256.0)
+    ekf = ErrorStateEkf(cfg)
+    P0 = np.eye(15) * 1e-4
+    ekf.initialize(0.0, np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), P0)
+    cov = np.diag([0.01**2, 0.01**2, 1e-4])  # well constrained: no consider direction
+    scale = []
+    for k in range(1, 11):
+        assert not ekf.add_pose(PoseMeasurement(0.01 * k, np.array([100.0, 0.0, 0.0]), cov))
+        scale.append(ekf.covariance[0, 0] / P0[0, 0])
+    np.testing.assert_allclose(scale, [1, 1, 4, 16, 64, 256, 256, 256, 256, 256], rtol=1e-12)
+    np.testing.assert_allclose(ekf.covariance, 256.0 * P0, rtol=1e-12)

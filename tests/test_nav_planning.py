@@ -255,3 +255,17 @@ def test_segment_check_at_grid_corners() -> None:
     assert cs.segment_is_free(9.5, 12.5, 11.0, 11.0)  # ends on the corner (11, 11) from above
     assert cs.segment_is_free(10.0, 2.0, 10.0, 9.999)  # along the grid line x = 10, below it
     assert not cs.segment_is_free(5.5, 10.5, 15.5, 10.5)  # straight through it
+
+
+@pytest.mark.parametrize("unknown_is_free", [False, True])
+def test_a_cell_exactly_at_the_inflation_radius_is_blocked(unknown_is_free: bool) -> None:
+    """One occupied cell in a known free grid, 0.125 m cells (exact in binary), radius
+    0.25 m = 2 cells, no margin. "Within robot_radius_m + margin_m of an occupied cell" is
+    blocked, as grid.inflate (distance <= radius) has it: the cell centres (i, j) cells away
+    with i^2 + j^2 <= 4 are 13 (the centre, 4 at 1, 4 diagonal at sqrt 2, 4 at 2); the
+    default path (unknown inflated too) must agree with the unknown_is_free path."""
+    prob = np.zeros((11, 11), dtype=np.float32)
+    prob[5, 5] = 1.0
+    cs = ConfigurationSpace(OccupancyGrid(prob, 0.125), 0.25, 0.0, unknown_is_free=unknown_is_free)
+    assert int(cs.blocked.sum()) == 13
+    assert cs.blocked[5, 7] and cs.blocked[3, 5] and not cs.blocked[6, 7]

@@ -138,3 +138,35 @@ def test_missing_file_and_no_scans(tmp_path: Path) -> None:
     bad_gz.write_bytes(b"\x1f\x8b\x08\x00garbage")
     with pytest.raises(BadInputError):
         read_carmen(bad_gz)
+
+
+def test_flaser_reference_pose_and_odometry_pose_are_not_swapped(tmp_path: Path) -> None:
+    """``FLASER n r_1..r_n x y theta odom_x odom_y odom_theta ipc_ts host logger_ts``: the
+    first pose is the reference (poses), the second the odometry (odom_poses). The module's
+    own test log gives both the same values, so it cannot tell them apart."""
+    p = tmp_path / "f.log"
+    p.write_text(
+        "FLASER 3 1.0 2.0 3.0 10.0 20.0 0.5 -1.0 -2.0 -0.25 7.5 host 7.6\n"
+        "FLASER 3 1.1 2.1 3.1 11.0 21.0 0.6 -1.5 -2.5 -0.35 7.7 host 7.8\n"
+    )
+    log = read_carmen(p)
+    assert log.kind == "FLASER"
+    assert np.allclose(log.poses, [[10.0, 20.0, 0.5], [11.0, 21.0, 0.6]])
+    assert np.allclose(log.odom_poses, [[-1.0, -2.0, -0.25], [-1.5, -2.5, -0.35]])
+    assert np.allclose(log.stamps, [7.5, 7.7])  # the ipc timestamp, not the logger's
+
+
+def test_rawlaser1_stamp_is_the_ipc_timestamp(tmp_path: Path) -> None:
+    """``RAWLASER1 ... m v_1..v_m ipc_timestamp hostname logger_timestamp``: the scan's stamp
+    is the ipc timestamp, as for FLASER and ROBOTLASER1 (10 ms earlier than the logger's
+    here), with remissions (m = 2) and without (m = 0) before it."""
+    p = tmp_path / "r.log"
+    p.write_text(
+        "RAWLASER1 2 -2.356194 4.712389 1.178097 30.0 0.01 0 5 1.0 1.5 3.0 2.5 3.0 2 7 8"
+        " 1.050 h 1.060\n"
+        "RAWLASER1 2 -2.356194 4.712389 1.178097 30.0 0.01 0 5 1.1 1.6 2.1 2.6 3.1 0"
+        " 1.250 h 1.260\n"
+    )
+    log = read_carmen(p)
+    assert log.kind == "RAWLASER1"
+    assert np.allclose(log.stamps, [1.05, 1.25])

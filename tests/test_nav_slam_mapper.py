@@ -390,3 +390,30 @@ def test_the_global_map_shares_its_cells_with_the_lattice_it_is_given(lattice) -
         assert (grid.state_at(wall) == OCCUPIED).all()
     else:  # half a cell off: the cells straddle each wall surface
         assert not (grid.state_at(inside) == FREE).all()
+
+
+def _log_odds_at(m: LogOddsMapper, x: float, y: float) -> float:
+    """The log-odds of the cell holding (x, y) [m]."""
+    c = np.floor((np.array([x, y]) - m.origin) / m.resolution).astype(int)
+    return float(m.log_odds[c[1], c[0]])
+
+
+def test_log_odds_are_clamped_to_the_configured_bounds() -> None:
+    """20 identical scans: the endpoint cell would sum to 20 * 0.85 = 17 and a traversed cell
+    to 20 * -0.4 = -8; both must stop at the clamp [log_odds_min, log_odds_max] = [-4, 4].
+    The point of the clamp: one contradicting observation afterwards moves a saturated cell
+    by exactly one update (4 - 0.4 = 3.6), not from 17."""
+    m = LogOddsMapper(CFG, origin_xy=(0.0, 0.0), size_m=(10.0, 10.0))
+    ang = np.radians([-2.0, 0.0, 2.0])
+    r = 3.0 / np.cos(ang)
+    pts = np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)  # a wall at x = 4.05
+    pose = np.array([1.05, 5.05, 0.0])
+    for _ in range(20):
+        m.update(pose, pts)
+    assert _log_odds_at(m, 4.05, 5.05) == pytest.approx(CFG.log_odds_max)
+    assert _log_odds_at(m, 2.05, 5.05) == pytest.approx(CFG.log_odds_min)
+    assert m.log_odds.max() <= CFG.log_odds_max and m.log_odds.min() >= CFG.log_odds_min
+    # the wall cell is now seen through (a beam to x = 5.05 passes it): one miss off the clamp
+    far = 4.0 / np.cos(ang)
+    m.update(pose, np.stack([far * np.cos(ang), far * np.sin(ang)], axis=1))
+    assert _log_odds_at(m, 4.05, 5.05) == pytest.approx(CFG.log_odds_max + CFG.log_odds_miss)

@@ -221,3 +221,21 @@ def test_percentile_is_numpys_bit_for_bit():
         values = rng.exponential(size=int(rng.integers(1, 800))) * rng.uniform(0.1, 30.0)
         for q in (0.0, 5.0, 50.0, 95.0, 100.0, float(rng.uniform(0.0, 100.0))):
             assert percentile(values, q) == np.percentile(values, q)
+
+
+def test_position_information_marginalizes_the_yaw() -> None:
+    """Normal matrix H = [[4, 0, 2], [0, 9, 0], [2, 0, 2]]: x is correlated with the yaw, y
+    is not. With the yaw unknown, the information left on the position is the Schur
+    complement H_tt - H_ta H_aa^-1 H_at = [[4 - 2 * 2 / 2, 0], [0, 9]] = diag(2, 9): part of
+    what the residuals say about x is spent on the yaw (adding it instead would report more
+    information than the scan holds, and hide a degenerate direction)."""
+    hess = np.array([[4.0, 0.0, 2.0], [0.0, 9.0, 0.0], [2.0, 0.0, 2.0]])
+    vals, vecs = _position_information(hess)
+    np.testing.assert_allclose(vals, [2.0, 9.0], rtol=1e-12)
+    assert abs(vecs[0, 0]) > 1 - 1e-12  # the weak direction is x
+    # a rotated copy: the same information along the rotated axes
+    c, s = np.cos(0.3), np.sin(0.3)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    vals_r, vecs_r = _position_information(rot @ hess @ rot.T)
+    np.testing.assert_allclose(vals_r, [2.0, 9.0], rtol=1e-12)
+    assert abs(vecs_r[:, 0] @ np.array([c, s])) > 1 - 1e-9

@@ -174,3 +174,19 @@ def test_relative_pose_errors_known_answers() -> None:
         and np.all(trans[1:3] > 0.25)
         and np.allclose(rot, [0, 0.2, 0.2, 0])
     )
+
+
+def test_whitened_residual_of_a_full_information_matrix_is_its_mahalanobis_norm() -> None:
+    """An edge's whitened residual r = U e must satisfy r^T r = e^T Omega e for any symmetric
+    positive definite Omega (U^T U = Omega). With a diagonal Omega the lower and the upper
+    Cholesky factor give the same answer; with correlations only the upper one does."""
+    omega = np.array([[4.0, 1.0, 0.0], [1.0, 3.0, 0.5], [0.0, 0.5, 2.0]])
+    g = PoseGraph(loss="linear")
+    g.add_node(np.zeros(3))
+    g.add_node(np.array([1.0, 0.0, 0.0]))
+    z = np.array([0.9, 0.1, 0.05])
+    g.add_edge(0, 1, z, information=omega)
+    fun, _ = g.problem()
+    r = fun(np.array([1.0, 0.0, 0.0]))
+    e = np.array([1.0, 0.0, 0.0]) - z  # node 1 in node 0's frame (identity) minus z
+    assert float(r @ r) == pytest.approx(float(e @ omega @ e), rel=1e-9)

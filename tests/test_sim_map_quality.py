@@ -124,3 +124,25 @@ def test_an_even_hit_weight_keeps_walls_thin_under_pose_noise(office_scans) -> N
     assert 0.93 < quality[0.85].coverage < 0.96
     assert quality[0.4].coverage > quality[0.85].coverage + 0.02
     assert all(q.map_precision > 0.99 and q.map_recall > 0.99 for q in quality.values())
+
+
+def test_recall_of_a_hand_made_map_counts_only_observed_walls() -> None:
+    """The hand-made map of test_scores_of_a_hand_made_map: a 10 x 10 room, its 8 x 8 free
+    inside reachable; the built map saw the left half (columns 1-4) free, mapped the left
+    wall (column 0, rows 1-8) and one wrong obstacle at (row 5, column 7).
+
+    Boundary walls: the 36 wall cells but the 4 corners (the corners touch the free area only
+    diagonally) = 32. Observed (within one cell of a known built cell): columns 0-5 of every
+    row, and rows 4-6 of columns 6-8 (around the wrong obstacle); of the boundary walls that
+    is the left wall (8) and columns 1-5 of the top and bottom rows (5 + 5): 18. Mapped
+    occupied within one cell: the left wall (8) and column 1 of the top and bottom rows (2):
+    10. Recall = 10 / 18; the 14 walls nobody looked at do not count against it."""
+    truth = np.zeros((10, 10))
+    truth[:, 0] = truth[:, -1] = truth[0, :] = truth[-1, :] = 100
+    t = OccupancyGrid.from_states(truth, 0.1)
+    built = np.full((10, 10), -1.0)
+    built[1:9, 1:5] = 0
+    built[1:9, 0] = 100
+    built[5, 7] = 100
+    q = MapScorer(t, np.array([0.25, 0.25])).score(OccupancyGrid.from_states(built, 0.1))
+    assert q.map_recall == pytest.approx(10 / 18)

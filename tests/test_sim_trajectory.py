@@ -63,3 +63,17 @@ def test_malformed_tum_names_the_line(tmp_path):
     bad.write_text("# header\n0 1 2 3 0 0 0 1\n1 2 3\n")
     with pytest.raises(BadInputError, match="line 3"):
         read_tum(bad)
+
+
+def test_ate_at_stamps_keeps_poses_at_both_ends_of_the_reference() -> None:
+    """The straight line at 1 m/s of test_ate_at_stamps_interpolates_the_reference, t in
+    [0, 4] s: poses stamped exactly at its first and last stamps are inside its span (the
+    truth there is the reference's own end poses, x = 0 and x = 4), errors (0.03, 0.04) and
+    (0.0, 0.05): RMSE 0.05 m; the last pose alone is 0.05 m too, not nan."""
+    t = np.arange(0.0, 5.0, 1.0)
+    ref = Trajectory(
+        t, np.column_stack([t, np.zeros(5), np.ones(5)]), np.tile([0, 0, 0, 1.0], (5, 1))
+    )
+    est = np.array([[0.03, 0.04], [4.0, 0.05]])
+    assert ate_at_stamps(ref, np.array([0.0, 4.0]), est) == pytest.approx(0.05)
+    assert ate_at_stamps(ref, np.array([4.0]), est[1:]) == pytest.approx(0.05)
