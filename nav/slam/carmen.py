@@ -102,17 +102,24 @@ def _open_text(path: str):
     return open(path, encoding="utf-8", errors="replace")
 
 
+_Pose = tuple[float, float, float]
+# one scan as read: ranges (n,) [m], reference pose, odometry pose, (angle_min [rad],
+# angle_increment [rad], range_max [m]), stamp [s]
+_Parsed = tuple[np.ndarray, _Pose, _Pose, _Pose, float]
+
+
 class _Scans:
     """The scans of one message kind as read: columns of the future :class:`CarmenLog`."""
 
     def __init__(self) -> None:
         self.stamps: list[float] = []
         self.ranges: list[np.ndarray] = []
-        self.poses: list[tuple[float, float, float]] = []
-        self.odom_poses: list[tuple[float, float, float]] = []
-        self.geometry: list[tuple[float, float, float]] = []  # angle_min, increment, range_max
+        self.poses: list[_Pose] = []
+        self.odom_poses: list[_Pose] = []
+        self.geometry: list[_Pose] = []  # angle_min, increment, range_max
 
-    def add(self, ranges, pose, odom_pose, geometry, stamp) -> None:  # noqa: ANN001
+    def add(self, parsed: _Parsed) -> None:
+        ranges, pose, odom_pose, geometry, stamp = parsed
         self.ranges.append(ranges.astype(np.float32))
         self.poses.append(pose)
         self.odom_poses.append(odom_pose)
@@ -120,10 +127,10 @@ class _Scans:
         self.stamps.append(stamp)
 
 
-_NO_POSE = (0.0, 0.0, 0.0)
+_NO_POSE: _Pose = (0.0, 0.0, 0.0)
 
 
-def _flaser(tok: list[str]) -> tuple:
+def _flaser(tok: list[str]) -> _Parsed:
     """(ranges, pose, odometry pose, geometry, stamp) of a FLASER line's tokens."""
     n = int(tok[1])
     if n < 1:
@@ -136,7 +143,7 @@ def _flaser(tok: list[str]) -> tuple:
     return r, (x, y, th), (ox, oy, oth), (-0.5 * FLASER_FOV_RAD, inc, math.inf), ts
 
 
-def _laser1(tok: list[str]) -> tuple:
+def _laser1(tok: list[str]) -> _Parsed:
     """(ranges, pose, odometry pose, geometry, stamp) of a ROBOTLASER1 or RAWLASER1 line's
     tokens (a RAWLASER1 has no pose: zeros)."""
     start, _fov, inc, max_range = (float(v) for v in tok[2:6])
@@ -161,8 +168,8 @@ def _laser1(tok: list[str]) -> tuple:
             f"{n} beams and {m} remissions need at least {need} fields, got {len(tok)}"
         )
     if robot:
-        laser = tuple(float(v) for v in tok[j : j + 3])
-        odom = tuple(float(v) for v in tok[j + 3 : j + 6])
+        laser: _Pose = (float(tok[j]), float(tok[j + 1]), float(tok[j + 2]))
+        odom: _Pose = (float(tok[j + 3]), float(tok[j + 4]), float(tok[j + 5]))
         ts = float(tok[j + 11])
     else:
         laser, odom, ts = _NO_POSE, _NO_POSE, float(tok[j])
@@ -172,7 +179,7 @@ def _laser1(tok: list[str]) -> tuple:
 _PARSERS = {"FLASER": _flaser, "ROBOTLASER1": _laser1, "RAWLASER1": _laser1}
 
 
-def _check_scan(path: str, kind: str, parsed: tuple, lineno: int) -> None:
+def _check_scan(path: str, kind: str, parsed: _Parsed, lineno: int) -> None:
     """BadInputError unless a parsed scan's numbers are finite and its ranges >= 0."""
     r, pose, odom, geometry, ts = parsed
     vals = (*pose, *odom, *geometry[:2], ts)
@@ -211,7 +218,7 @@ def read_carmen(path: str | os.PathLike) -> CarmenLog:
                             path, f"malformed {kind} message ({exc})", f"line {lineno}"
                         ) from None
                     _check_scan(path, kind, parsed, lineno)
-                    scans[kind].add(*parsed)
+                    scans[kind].add(parsed)
                 elif kind == "ODOM":
                     try:
                         if len(tok) < 8:
