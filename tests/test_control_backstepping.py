@@ -63,26 +63,6 @@ def _linear_error_response(c1, c2, lam, e0, t):
     return s.y[1]
 
 
-def test_closed_loop_roll_follows_the_derived_error_dynamics() -> None:
-    """chi' = e1, e1' = -c1 e1 - lambda1 chi + e2, e2' = -e1 - c2 e2 (eq. 13, 17)."""
-    prof = with_ideal_aerodynamics(PROF)
-    veh = Vehicle(prof, quaternion=quaternion_from_euler(0.4, 0.0, 0.0), floor_z=None,
-                  ideal_motors=True, rotor_speeds=(prof.hover_rotor_speed_rad_s,) * 4)  # fmt: skip
-    ctl = FlightController(prof.nominal(), limits=ControlLimits.unbounded(), mode="attitude")
-    ctl.allocator = Allocator(ctl.params, 0.0, math.inf)
-    sp = (0.0,) * 11
-    roll = []
-    for _ in range(3000):
-        x = veh.state_tuple
-        rpy = euler_from_quaternion(*x[6:10])
-        roll.append(rpy[0])
-        veh.step_floats(*ctl.update_euler((*x[0:6], *rpy, *x[10:13]), sp))
-    t = np.arange(3000) * 1e-3
-    expected = -_linear_error_response(10.0, 5.0, 3.0, -0.4, t)
-    np.testing.assert_allclose(roll, expected, atol=2e-3)
-    assert np.max(np.abs(np.array(roll[1000:]) - expected[1000:])) < 2e-4
-
-
 def test_position_law_signs_and_eq28() -> None:
     pos = IntegralBacksteppingPosition(P, limits=ControlLimits.unbounded())
     g = P.gravity_m_s2
@@ -173,10 +153,12 @@ def test_ideal_run_converges_with_mismatch(mass: float, inertia: float) -> None:
         assert np.all(np.abs(run.col(name)[late] - 1.0) < 0.05), name
 
 
-@pytest.mark.parametrize("axis", [1, 2])  # pitch (c3, c4, lam2), yaw (c5, c6, lam3)
-def test_closed_loop_pitch_and_yaw_follow_their_derived_error_dynamics(axis: int) -> None:
-    """As the roll test, for a 0.4 rad pitch or yaw error: the law inverts the rigid-body
-    model exactly, so the angle follows the linear error dynamics of that axis's gains."""
+@pytest.mark.parametrize("axis", [0, 1, 2])  # roll, pitch, yaw: (c1, c2, lam1) .. (c5, c6, lam3)
+def test_closed_loop_attitude_follows_the_derived_error_dynamics(axis: int) -> None:
+    """chi' = e1, e1' = -c1 e1 - lambda1 chi + e2, e2' = -e1 - c2 e2 (eq. 13, 17), with each
+    axis's own gains, from a 0.4 rad error: the law inverts the rigid-body model exactly, so
+    the angle follows the linear error dynamics (pitch with c3, c4 and yaw with c5, c6: a law
+    with two axes' gains swapped fails here)."""
     g = AttitudeGains()
     c_a, c_b, lam = [(g.c1, g.c2, g.lam1), (g.c3, g.c4, g.lam2), (g.c5, g.c6, g.lam3)][axis]
     prof = with_ideal_aerodynamics(default_profile())
@@ -197,3 +179,5 @@ def test_closed_loop_pitch_and_yaw_follow_their_derived_error_dynamics(axis: int
     t = np.arange(3000) * 1e-3
     expected = -_linear_error_response(c_a, c_b, lam, -0.4, t)
     np.testing.assert_allclose(angle, expected, atol=2e-3)
+    late = np.max(np.abs(np.array(angle[1000:]) - expected[1000:]))
+    assert late < (2e-4, 2e-4, 1e-3)[axis]  # [rad] after 1 s (measured: yaw 0.5 mrad)
