@@ -104,6 +104,25 @@ class SlamConfig:
     # out) has its cell corners on this lattice. In flight, the input floorplan's origin: the
     # map then compares with it cell for cell (docs/slam.md, "Session 16")
     map_lattice_xy: tuple[float, float] = (0.0, 0.0)
+    # laser-only runs (``run_slam`` without odometry) decide each scan's pose late, from a
+    # beam of this many front-end hypotheses (nav/slam/tracks.py; 1: ``SubmapSlam.add_scan``
+    # alone). Measured on Intel (910 scans, 0.55 m / 0.31 rad per scan, 180-deg scanner): 3
+    # tracks 32 wrong steps of 909 and ATE 1.21 m, 1 track 41 and 2.00 m, the single front
+    # end 81 and 2.41 m (all with track_log_odds_miss = -0.1; 284 and 12.5 m before)
+    front_end_tracks: int = 3  # [-]
+    track_lag: int = 6  # [-] a scan's pose is decided this many scans later (10: no better)
+    track_branch_margin: float = 0.05  # [-] candidates within this total score of the best
+    track_max_children: int = 3  # [-] ... branch, at most this many per track and scan
+    track_subwindow_m: float = 0.37  # [m] half-width of the 3 x 3 sub-window searches
+    track_min_score_ratio: float = 0.5  # [-] candidates below this fraction of the best: out
+    # [-] log-odds a traversed cell gets in the tracks' submaps (their matching targets; the
+    # loop-closure submaps keep ``mapper.log_odds_miss``). Measured cause: the 180-deg
+    # scanner sees the corridor walls beside it only at grazing angles, and at -0.4 a wall
+    # cell hit once and crossed by one later beam is no wall; the submap's walls then end
+    # short and pull the scans back along the corridor (docs/slam.md, "Session 28")
+    track_log_odds_miss: float = -0.1
+    track_reverse_scans: int = 3  # [-] previous scans scored on the new scan's field
+    track_reverse_slack_m: float = 0.3  # [m] a previous point counts up to this beyond a beam
     loss: str = "soft_l1"  # robust loss of the pose graph
     loss_scale: float = 3.0  # [-] f_scale in whitened units
     mapper: MapperConfig = field(default_factory=MapperConfig)
@@ -255,6 +274,7 @@ class SubmapSlam:
         kinds: np.ndarray,
         odom_delta: np.ndarray | None = None,
         heading: tuple[float, float] | None = None,
+        pose: np.ndarray | None = None,
     ) -> np.ndarray:
         """Process one scan.
 
@@ -269,6 +289,10 @@ class SubmapSlam:
         heading
             (absolute yaw in the output frame [rad], its std [rad]) at the scan, e.g. from a
             compass, or None: when the scan becomes a trajectory node, a heading prior on it.
+        pose
+            (3,) the scan's front-end local pose [m, m, rad] decided elsewhere (the delayed
+            decisions of :class:`nav.slam.tracks.TrackedFrontEnd`), or None: matched here.
+            A given pose skips the match and is inserted, noded and loop-searched as is.
 
         Returns
         -------
@@ -282,7 +306,11 @@ class SubmapSlam:
         wall = points_xy[use]
         prior = self._predict(odom_delta)
         self.last_match = None
-        if not self.submaps:
+        if pose is not None:
+            pose = np.asarray(pose, dtype=float).reshape(3).copy()
+            if not self.submaps:
+                self._new_submap(pose)
+        elif not self.submaps:
             pose = prior
             self._new_submap(pose)
         else:
@@ -573,8 +601,13 @@ def run_slam(
     """
     cfg = config or SlamConfig()
     t0 = time.perf_counter()
-    slam = SubmapSlam(cfg)
     odom = _odom_at(log.odom, log.stamps) if use_odometry and log.has_odometry() else None
+    tracked = None
+    if odom is None and cfg.front_end_tracks > 1:
+        from nav.slam.tracks import TrackedFrontEnd
+
+        tracked = TrackedFrontEnd(cfg)
+    slam = tracked.slam if tracked is not None else SubmapSlam(cfg)
     angle_cache: dict[tuple[int, float, float], np.ndarray] = {}
     for k in range(len(log)):
         r = log.ranges[k]
@@ -584,9 +617,14 @@ def run_slam(
         top = min(cfg.max_range_m, float(log.range_max[k]))
         pts, kinds = scan_points(r, angle_cache[key], cfg.min_range_m, top)
         delta = relative_pose(odom[k - 1], odom[k]) if odom is not None and k > 0 else None
-        slam.add_scan(float(log.stamps[k]), pts, kinds, delta)
+        if tracked is not None:
+            tracked.add_scan(float(log.stamps[k]), pts, kinds)
+        else:
+            slam.add_scan(float(log.stamps[k]), pts, kinds, delta)
         if progress is not None:
             progress.update(1)
+    if tracked is not None:
+        tracked.flush()
     return finish_slam(slam, t0)
 
 
