@@ -300,10 +300,7 @@ class SubmapSlam:
         """
         cfg = self.config
         kinds = np.asarray(kinds)
-        use = kinds == WALL
-        if cfg.match_max_range_m < cfg.max_range_m:
-            use &= np.hypot(points_xy[:, 0], points_xy[:, 1]) <= cfg.match_max_range_m
-        wall = points_xy[use]
+        wall = match_points(points_xy, kinds, cfg)
         prior = self._predict(odom_delta)
         self.last_match = None
         if pose is not None:
@@ -545,6 +542,15 @@ def loop_verdict(cfg: SlamConfig, match: ScanMatch, off: np.ndarray, path_m: flo
     if shift > cfg.loop_far_m and match.search_score < cfg.loop_far_min_score:
         return "weak"
     return "accepted"
+
+
+def match_points(points_xy: np.ndarray, kinds: np.ndarray, cfg: SlamConfig) -> np.ndarray:
+    """(M, 2) the wall returns of a scan's (n, 2) body-frame points [m] (kinds (n,)) within
+    ``cfg.match_max_range_m``: what the front end matches."""
+    use = np.asarray(kinds) == WALL
+    if cfg.match_max_range_m < cfg.max_range_m:
+        use &= np.hypot(points_xy[:, 0], points_xy[:, 1]) <= cfg.match_max_range_m
+    return points_xy[use]
 
 
 def scan_due(stamp: float, last: float, period_s: float) -> bool:

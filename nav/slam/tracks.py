@@ -23,7 +23,7 @@ import numpy as np
 
 from nav.slam.mapper import WALL, LogOddsMapper
 from nav.slam.matcher import DistanceMap, ScanMatch, _interp_distance, transform_points
-from nav.slam.offline import SlamConfig, SubmapSlam, _Submap
+from nav.slam.offline import SlamConfig, SubmapSlam, _Submap, match_points
 from nav.slam.posegraph import compose, relative_pose
 
 
@@ -101,7 +101,8 @@ class TrackedFrontEnd:
         self.config = self.slam.config
         self.matcher = self.slam.matcher
         self.tracks: list[_Track] = []
-        self.pending: deque = deque()  # (stamp, points, kinds) of the undecided scans
+        # (stamp [s], (n, 2) points, (n,) kinds) of the undecided scans
+        self.pending: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self.history: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # per scan:
         # (wall points (N, 2) body frame, ranges (n,), angles (n,)) for the reverse check
         # the tracks' own submaps (their matching targets) take a miss of track_log_odds_miss
@@ -117,7 +118,7 @@ class TrackedFrontEnd:
     def add_scan(self, stamp: float, points_xy: np.ndarray, kinds: np.ndarray) -> None:
         """Process one scan ((n, 2) body-frame points [m] in beam order, (n,) beam kinds)."""
         kinds = np.asarray(kinds)
-        wall = self._wall(points_xy, kinds)
+        wall = match_points(points_xy, kinds, self.config)
         ranges = np.hypot(points_xy[:, 0], points_xy[:, 1])
         ranges = np.where(kinds == WALL, ranges, self.config.max_range_m)
         angles = np.arctan2(points_xy[:, 1], points_xy[:, 0])
@@ -139,19 +140,15 @@ class TrackedFrontEnd:
             self._commit()
 
     # ---------------------------------------------------------------- helpers
-    def _wall(self, points_xy: np.ndarray, kinds: np.ndarray) -> np.ndarray:
-        cfg = self.config
-        use = kinds == WALL
-        if cfg.match_max_range_m < cfg.max_range_m:
-            use &= np.hypot(points_xy[:, 0], points_xy[:, 1]) <= cfg.match_max_range_m
-        return points_xy[use]
-
     def _new_submap(self, anchor: np.ndarray) -> _Submap:
+        """A track's own submap anchored at ``anchor`` (3,) (no graph node: -1)."""
         r = 5.0  # [m] initial half-size, as SubmapSlam's
         mapper = LogOddsMapper(self.mapper_config, (anchor[0] - r, anchor[1] - r), (2 * r, 2 * r))
         return _Submap(mapper, anchor.copy(), -1)
 
-    def _insert(self, track: _Track, pose: np.ndarray, points_xy, kinds) -> None:
+    def _insert(
+        self, track: _Track, pose: np.ndarray, points_xy: np.ndarray, kinds: np.ndarray
+    ) -> None:
         """Insert a scan at ``pose`` into the track's active submaps, as SubmapSlam does
         (a new submap after ``scans_per_submap`` scans, the older one dropped at twice)."""
         for sm in track.submaps:
@@ -163,8 +160,9 @@ class TrackedFrontEnd:
             track.submaps.append(self._new_submap(pose))
         track.submaps = [sm for sm in track.submaps if sm.n_scans < 2 * n]
 
-    def _extend(self, points_xy, kinds, wall) -> list[_Track]:
-        """Every track's children for the new scan, the best ``front_end_tracks`` kept."""
+    def _extend(self, points_xy: np.ndarray, kinds: np.ndarray, wall: np.ndarray) -> list[_Track]:
+        """Every track's children for the new scan ((n, 2) points, (n,) kinds, (M, 2) wall
+        points), the best ``front_end_tracks`` kept."""
         cfg = self.config
         children: list[tuple[float, _Track, _Candidate]] = []  # (score, parent, candidate)
         branched = False
