@@ -300,44 +300,15 @@ class SubmapSlam:
         """
         cfg = self.config
         kinds = np.asarray(kinds)
-        wall = match_points(points_xy, kinds, cfg)
-        prior = self._predict(odom_delta)
         self.last_match = None
         if pose is not None:
             pose = np.asarray(pose, dtype=float).reshape(3).copy()
-            if not self.submaps:
-                self._new_submap(pose)
         elif not self.submaps:
-            pose = prior
-            self._new_submap(pose)
+            pose = self._predict(odom_delta)
         else:
-            target = self.submaps[0 if len(self.submaps) == 1 else -2]
-            tgt = target if not target.finished else self.submaps[-1]
-            dmap = tgt.target(cfg.refresh_every)
-            odometry = odom_delta is not None
-            std = (cfg.odometry_std_m, cfg.odometry_std_rad) if odometry else None
-            m = self.matcher.match(
-                wall, prior, dmap, cfg.search_linear_m, cfg.search_angular_rad, prior_std=std
-            )
-            if cfg.recovery_linear_m > 0 and self._needs_search(m.inlier_fraction, odometry):
-                # the local method may be outside its basin: also search a window around the
-                # odometry prediction, or without odometry around the last pose (wide enough
-                # for the largest expected step); keep the better score
-                self.n_recoveries += 1
-                centre, lin, ang = (
-                    (prior, cfg.recovery_odom_linear_m, cfg.recovery_odom_angular_rad)
-                    if odometry
-                    else (self.local[-1], cfg.recovery_linear_m, cfg.recovery_angular_rad)
-                )
-                m2 = self.matcher.match(wall, centre, dmap, lin, ang, prior_std=std)
-                if m2.score > m.score + cfg.recovery_margin or not m.converged:
-                    m = m2
-            if m.converged and m.inlier_fraction > 0.3:
-                pose = m.pose
-                self.last_match = m
-            else:
-                pose = prior
-                self.n_failures += 1
+            pose = self._match(points_xy, kinds, odom_delta)
+        if not self.submaps:
+            self._new_submap(pose)
         k = len(self.local)
         step = 0.0 if not self.local else float(np.hypot(*(pose[:2] - self.local[-1][:2])))
         self.path_m.append(step + (self.path_m[-1] if self.path_m else 0.0))
@@ -369,6 +340,42 @@ class SubmapSlam:
             self._add_node(k, pose, active, heading)
         self.scan_node.append(len(self.node_scan) - 1)
         return self.to_global(pose)
+
+    def _match(
+        self, points_xy: np.ndarray, kinds: np.ndarray, odom_delta: np.ndarray | None
+    ) -> np.ndarray:
+        """(3,) the front-end local pose of a scan ((n, 2) points, (n,) kinds) matched against
+        the older active submap from the motion prior, with a recovery search when
+        :meth:`_needs_search`; the prior itself when no match is usable (a failure)."""
+        cfg = self.config
+        wall = match_points(points_xy, kinds, cfg)
+        prior = self._predict(odom_delta)
+        target = self.submaps[0 if len(self.submaps) == 1 else -2]
+        tgt = target if not target.finished else self.submaps[-1]
+        dmap = tgt.target(cfg.refresh_every)
+        odometry = odom_delta is not None
+        std = (cfg.odometry_std_m, cfg.odometry_std_rad) if odometry else None
+        m = self.matcher.match(
+            wall, prior, dmap, cfg.search_linear_m, cfg.search_angular_rad, prior_std=std
+        )
+        if cfg.recovery_linear_m > 0 and self._needs_search(m.inlier_fraction, odometry):
+            # the local method may be outside its basin: also search a window around the
+            # odometry prediction, or without odometry around the last pose (wide enough
+            # for the largest expected step); keep the better score
+            self.n_recoveries += 1
+            centre, lin, ang = (
+                (prior, cfg.recovery_odom_linear_m, cfg.recovery_odom_angular_rad)
+                if odometry
+                else (self.local[-1], cfg.recovery_linear_m, cfg.recovery_angular_rad)
+            )
+            m2 = self.matcher.match(wall, centre, dmap, lin, ang, prior_std=std)
+            if m2.score > m.score + cfg.recovery_margin or not m.converged:
+                m = m2
+        if m.converged and m.inlier_fraction > 0.3:
+            self.last_match = m
+            return m.pose
+        self.n_failures += 1
+        return prior
 
     def _add_node(
         self,

@@ -200,12 +200,10 @@ class TrackedFrontEnd:
         ``track_subwindow_m`` covering it (the search's beam keeps few peaks per window)."""
         cfg = self.config
         last = track.poses[-1]
-        prior = last.copy()
-        if len(track.poses) >= 2:
-            prior = compose(last, relative_pose(track.poses[-2], last))
+        step = relative_pose(track.poses[-2], last) if len(track.poses) >= 2 else None
+        prior = last.copy() if step is None else compose(last, step)
         dmap = track.submaps[0].target(cfg.refresh_every)
         matches = [self.matcher.match(wall, prior, dmap)]
-        step = relative_pose(track.poses[-2], last) if len(track.poses) >= 2 else None
         search = (
             step is None
             or matches[0].inlier_fraction < cfg.recovery_min_inliers

@@ -131,13 +131,14 @@ _VIEWER_DEFAULTS = {"host": "127.0.0.1", "port": 8080, "speed": 1.0}
 def _check_viewer_options(args: argparse.Namespace) -> None:
     """The viewer's options need ``--viewer`` (a run without it ignored them); fills in
     their defaults."""
+    from sim.viewer.live import check_speed
+
     for name, default in _VIEWER_DEFAULTS.items():
         if getattr(args, name) is None:
             setattr(args, name, default)
         elif not args.viewer:
             raise BadInputError(f"--{name}", "sets up the live viewer; give --viewer too")
-    if not args.speed > 0:
-        raise BadInputError("--speed", f"must be > 0, got {args.speed}")
+    check_speed(args.speed)  # before any work (the viewer starts after the simulation is built)
 
 
 def prepare(

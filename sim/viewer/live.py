@@ -36,6 +36,13 @@ if TYPE_CHECKING:  # viser loads only with a LiveViewer: headless runs do not pa
 SPEED_CHOICES = ("0.5x", "1x", "2x", "5x", "10x", "max")  # GUI speed menu
 
 
+def check_speed(speed: float) -> float:
+    """``speed`` (simulated s per wall s; inf: as fast as it runs), BadInputError unless > 0."""
+    if not speed > 0:
+        raise BadInputError("--speed", f"must be > 0, got {speed}")
+    return float(speed)
+
+
 def speed_from_label(label: str) -> float:
     """'2x' -> 2.0, 'max' -> inf (as fast as the simulation runs)."""
     return math.inf if label == "max" else float(label.rstrip("x"))
@@ -134,9 +141,7 @@ class Pacer:
         sleep: Callable[[float], None] = time.sleep,
         max_lag_s: float = 0.25,
     ) -> None:
-        if not speed > 0:
-            raise BadInputError("--speed", f"speed must be > 0, got {speed}")
-        self._speed = float(speed)
+        self._speed = check_speed(speed)
         self._clock = clock
         self._sleep = sleep
         self._max_lag_s = max_lag_s
