@@ -258,7 +258,7 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
-def describe_yaml_error(exc: yaml.YAMLError) -> tuple[str, str | None]:
+def _describe_yaml_error(exc: yaml.YAMLError) -> tuple[str, str | None]:
     """(what is wrong, "line N" or None) of a PyYAML error, for a one-line message."""
     mark = getattr(exc, "problem_mark", None)
     where = f"line {mark.line + 1}" if mark is not None else None
@@ -314,6 +314,19 @@ def safe_load_unique(text: str) -> Any:
         return yaml.load(spaced, Loader=_UniqueKeyLoader)  # noqa: S506
 
 
+def parse_yaml(text: str, src: str, message: str = "YAML syntax error: {}") -> Any:
+    """:func:`safe_load_unique` of a user's YAML file ``src``, every way it fails a one-line
+    BadInputError: a YAML error as ``message.format(problem)`` with its line, and the plain
+    Python errors PyYAML's constructors raise on odd scalars (``2001-02-30``) as such."""
+    try:
+        return safe_load_unique(text)
+    except yaml.YAMLError as exc:
+        problem, where = _describe_yaml_error(exc)
+        raise BadInputError(src, message.format(problem), where) from None
+    except (ValueError, TypeError, OverflowError, RecursionError) as exc:
+        raise BadInputError(src, f"YAML value error: {exc}") from None
+
+
 def _load_yaml_mapping(path: Path) -> dict[str, Any]:
     """Read ``path`` as a YAML mapping, with one-line errors for every way that fails."""
     src = str(path)
@@ -336,14 +349,7 @@ def _load_yaml_mapping(path: Path) -> dict[str, Any]:
         raise BadInputError(
             src, "not UTF-8 text, not a YAML file (pass the .yaml, not the image)"
         ) from None
-    try:
-        doc = safe_load_unique(text)
-    except yaml.YAMLError as exc:
-        problem, where = describe_yaml_error(exc)
-        raise BadInputError(src, f"YAML syntax error: {problem}", where) from None
-    except (ValueError, TypeError, OverflowError, RecursionError) as exc:
-        # PyYAML's constructors can raise plain Python errors on odd scalars
-        raise BadInputError(src, f"YAML value error: {exc}") from None
+    doc = parse_yaml(text, src)
     if not isinstance(doc, dict):
         kind = "empty" if doc is None else type(doc).__name__
         raise BadInputError(src, f"must be a YAML mapping of map keys, got {kind}")

@@ -17,11 +17,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from control.params import NominalParams
 from maps.errors import BadInputError
-from maps.io import describe_yaml_error, safe_load_unique
+from maps.io import parse_yaml
 
 PROFILE_DIR = Path(__file__).resolve().parent / "vehicles"
 DEFAULT_PROFILE = PROFILE_DIR / "paper_quadrotor.yaml"
@@ -231,12 +229,7 @@ def load_profile(path: str | os.PathLike | None = None) -> VehicleProfile:
         text = p.read_text()
     except OSError as exc:
         raise BadInputError(str(p), f"cannot read the vehicle profile ({exc.strerror})") from exc
-    try:
-        data = safe_load_unique(text)
-    except yaml.YAMLError as exc:
-        problem, where = describe_yaml_error(exc)
-        raise BadInputError(str(p), f"not valid YAML ({problem})", where) from None
-    return profile_from_dict(data, str(p))
+    return profile_from_dict(parse_yaml(text, str(p), "not valid YAML ({})"), str(p))
 
 
 def default_profile() -> VehicleProfile:

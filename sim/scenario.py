@@ -19,12 +19,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from control.flight_controller import FlightController
 from maps.errors import BadInputError
 from maps.grid import FREE, OccupancyGrid
-from maps.io import MapFile, describe_yaml_error, safe_load_unique
+from maps.io import MapFile, parse_yaml
 from nav.ekf import EkfConfig, ErrorStateEkf
 from nav.ekf_models import quat_from_euler
 from nav.guard import GuardConfig
@@ -87,14 +86,12 @@ def load_config(path: str | Path | None, overrides: dict[str, Any]) -> ScenarioC
     src = str(path) if path is not None else "--config"
     if path is not None:
         try:
-            loaded = safe_load_unique(Path(path).read_text())
+            text = Path(path).read_text()
         except OSError as exc:
             raise BadInputError(src, f"cannot read the config ({exc.strerror})") from None
         except UnicodeDecodeError:
             raise BadInputError(src, "not a YAML file") from None
-        except yaml.YAMLError as exc:
-            problem, where = describe_yaml_error(exc)
-            raise BadInputError(src, f"not a YAML file ({problem})", where) from None
+        loaded = parse_yaml(text, src, "not a YAML file ({})")
         if loaded is None:
             loaded = {}
         if not isinstance(loaded, dict):

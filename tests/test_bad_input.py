@@ -240,6 +240,16 @@ CASES = [
         lambda d: _fly("office", "--config", str(_write(d / "c.yaml", "seed: 1\nseed: 2\n"))),
         "duplicate key 'seed'",
     ),  # fmt: skip
+    (
+        "config-odd-scalar",
+        lambda d: _fly("office", "--config", str(_write(d / "c.yaml", "seed: 2001-02-30\n"))),
+        "c.yaml: YAML value error: day is out of range",
+    ),  # fmt: skip
+    (
+        "profile-odd-scalar",
+        lambda d: _fly("office", "--vehicle", str(_write(d / "v.yaml", "mass_kg: 2001-02-30\n"))),
+        "v.yaml: YAML value error: day is out of range",
+    ),  # fmt: skip
     ("scan-off-map", lambda d: ["scan", "office", "--pose", "50", "50", "0"], "off the map"),
     (
         "map-show-not-an-image-name",
