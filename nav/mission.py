@@ -9,6 +9,7 @@
     abort paths:  low battery      -> RETURN_HOME (then HOVER, LAND)
                   estimator unhealthy -> HOVER (hold the estimate) -> LAND
                   unreachable goal -> HOVER -> LAND, ``failure`` set (the CLI exits 3)
+                  a waypoint held back from twice -> the same
                   ground station   -> MANUAL (sticks; automatic hover when released)
 
 A *task* says where to go next (:class:`WaypointTask`, :class:`GotoTask`,
@@ -132,17 +133,53 @@ class Task(Protocol):
 
 @dataclass
 class WaypointTask:
-    """Fly straight lines through given waypoints (n, 3) [m], once."""
+    """Fly straight lines through given waypoints (n, 3) [m], once.
+
+    :meth:`next_path` hands the mission every waypoint left in one path; when the mission
+    gives that path up on the way (the guard held the vehicle back, the estimate jumped),
+    :meth:`resume` hands back the waypoints it had not reached, and the next path flies on
+    to them from where the vehicle is. Held back a second time on the way to the same
+    waypoint without coming ``progress_m`` closer to it, the vehicle cannot reach it, and
+    the next :meth:`next_path` raises :class:`maps.errors.MissionError`. (A waypoint the
+    guard stops the vehicle short of is not held back from: the path ends there, and its
+    clock stops only 0.6 m behind its reference.)
+    """
 
     waypoints: np.ndarray
-    _given: bool = field(default=False, init=False)
+    progress_m: float = 0.25  # [m]
+    _left: np.ndarray | None = field(default=None, init=False)  # (k, 3) not handed out [m]
+    _given: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), init=False)
+    # (waypoints left, distance [m] to the next one) when the vehicle was last held back
+    _held: tuple[int, float] | None = field(default=None, init=False)
+    _unreachable: str | None = field(default=None, init=False)
 
     def next_path(self, position: np.ndarray, grid: OccupancyGrid | None) -> np.ndarray | None:
-        """All waypoints in one path, the first time; None afterwards."""
-        if self._given:
+        """``position`` (3,) [m] and every waypoint left, or None when none is."""
+        if self._unreachable is not None:
+            raise MissionError(self._unreachable)
+        if self._left is None:
+            self._left = np.asarray(self.waypoints, dtype=float).reshape(-1, 3)
+        if not len(self._left):
             return None
-        self._given = True
-        return np.vstack([position, np.asarray(self.waypoints, dtype=float)])
+        self._given, self._left = self._left, self._left[:0]
+        return np.vstack([position, self._given])
+
+    def resume(self, unreached: np.ndarray, position: np.ndarray, held_back: bool) -> None:
+        """The mission gave up the last path with its points ``unreached`` (k, 3) [m] (its
+        tail is the waypoints not reached) and the vehicle at ``position`` (3,) [m];
+        ``held_back``: because the vehicle could not follow it (class docstring)."""
+        left = self._given[len(self._given) - min(len(unreached), len(self._given)) :]
+        if held_back and len(left):
+            gap = float(np.linalg.norm(np.asarray(position, dtype=float) - left[0]))
+            held = self._held
+            if held is not None and held[0] == len(left) and gap > held[1] - self.progress_m:
+                x, y, z = left[0]
+                number = len(self.waypoints) - len(left) + 1
+                self._unreachable = (f"waypoint {number} ({x:g}, {y:g}, {z:g}) not reached: "
+                                     f"held back {gap:.2f} m from it twice")  # fmt: skip
+            else:
+                self._held = (len(left), gap)
+        self._left, self._given = left, left[:0]
 
 
 HOME_APPROACH_M = 0.6  # [m] the way home may end this far from home, then fly straight in
@@ -704,6 +741,7 @@ class Mission:
         if flying and (stalled or jumped or self._replan_due(t, grid)):
             if self.mode == Mode.FLY:
                 # blocked, held back, a jump of the estimate, or the goal is stale: choose again
+                self._hand_back(t, est, held_back=stalled)
                 self._reference = None
             else:
                 self._go_home(t, est)  # the same on the way home: plan it again
@@ -735,6 +773,13 @@ class Mission:
         t0, x0, y0, vx0, vy0 = last
         dt = t - t0
         return math.hypot(x - x0 - vx0 * dt, y - y0 - vy0 * dt) > self.config.replan_jump_m
+
+    def _hand_back(self, t: float, est: StateEstimate, held_back: bool) -> None:
+        """The current path is given up at ``t`` [s]: the task's ``resume`` (when it has one)
+        is given the path's points not reached, the estimate's position and ``held_back``."""
+        resume = getattr(self.task, "resume", None)
+        if resume is not None and self._reference is not None:
+            resume(self._reference.unreached(t), est.position, held_back)
 
     def _replan_due(self, t: float, grid: OccupancyGrid | None) -> bool:
         """At ``replan_interval_s``: ask the task whether the remaining path still holds (the

@@ -301,10 +301,15 @@ class Reference:
         self.max_yaw_lag_rad = max(float(max_yaw_lag_rad), 0.0)  # [rad]
         self._pieces: list[_Line | _Arc | _Pivot] = []
         self._turns: list[_YawTurn] = []  # in time order, none overlapping
+        # per point, the index of the first piece after the line into it (_lay)
+        self._arrival_pieces = [0] * len(self.points)
         self._build(start_yaw_rad)
         self._starts = [0.0]
         for p in self._pieces:
             self._starts.append(self._starts[-1] + p.duration)
+        # [s] per point, when the reference reaches it: the end of the line into it, or the
+        # middle of its blended corner's arc (the arc's nearest, corner_deviation_m from it)
+        self._arrivals = [self._arrival(j) for j in self._arrival_pieces]
         self.duration = self._starts[-1]  # [s] total duration
         self._turn_starts = [q.start for q in self._turns]
         self._final = self._end_state(start_yaw_rad)
@@ -393,6 +398,7 @@ class Reference:
         m = pts.shape[0]
         vmax, amax = self.max_speed_mps, self.max_accel_mps2
         at_arc: dict[int, int] = {}
+        self._arrival_pieces = [0] * m
         # junction speeds: forward/backward passes (entry at the current speed along the path)
         u0 = min(max(float(self.start_velocity @ dirs[0]), 0.0), vmax)
         v = self._junction_speeds(node_vmax, line_len, u0)
@@ -436,6 +442,7 @@ class Reference:
                 self._pieces.append(self._pivot(p0, yaw - sign * flying, yaw))
             flying = 0.0
             i = k + 1
+            self._arrival_pieces[i] = len(self._pieces)  # the arc, when it is one
             if node_kind[i] == "arc":
                 radius, phi, sign = arcs[i]
                 d1 = dirs[k]
@@ -567,6 +574,12 @@ class Reference:
             return self.points[-1].copy(), self._last_yaw
         return self.points[-1].copy(), float(start_yaw or 0.0)
 
+    def _arrival(self, j: int) -> float:
+        """[s] from the start: when the pieces reach the point whose line ends before piece
+        ``j`` (its arc's middle when piece ``j`` is the point's arc)."""
+        piece = self._pieces[j] if j < len(self._pieces) else None
+        return self._starts[j] + (0.5 * piece.duration if isinstance(piece, _Arc) else 0.0)
+
     # ------------------------------------------------------------------ queries
     @property
     def end_time_s(self) -> float:
@@ -576,6 +589,12 @@ class Reference:
     def done(self, t: float) -> bool:
         """True once simulated time ``t`` [s] is at or past the end of the reference."""
         return t >= self.end_time_s
+
+    def reached(self, t: float) -> int:
+        """How many of ``points`` the reference has reached by simulated time ``t`` [s],
+        counted from the first: a point is reached at the point itself, or at the middle of
+        the arc that blends its corner (``corner_deviation_m`` from it)."""
+        return bisect.bisect_right(self._arrivals, t - self.start_time_s)
 
     def sample(self, t: float) -> Setpoint:
         """The setpoint at simulated time ``t`` [s]; before the start it is the initial state,
@@ -605,6 +624,9 @@ class Reference:
             "yaw": np.array([s.yaw for s in sps]),
             "yaw_rate": np.array([s.yaw_rate for s in sps]),
         }
+
+
+STOPPED_RATE = 0.01  # [-] a paced clock slower than this is stopped (PacedReference.stopped_s)
 
 
 class PacedReference:
@@ -673,7 +695,10 @@ class PacedReference:
         self.rate = 1.0  # [-] d tau / dt
         self.rate_change = 0.0  # [1/s] d rate / dt over the last advance
         self.delay_s = 0.0  # [s] t - tau: how far the clock is behind mission time
-        self.stopped_s = 0.0  # [s] how long the clock has been stopped
+        # [s] how long the clock has been stopped, or crawling below STOPPED_RATE: from
+        # rest the lead grows as slowly as the rate falls, and reaches stop_lead_m only in
+        # the limit (a vehicle held at a new path's start, which the clock never waited for)
+        self.stopped_s = 0.0
         self._t = reference.start_time_s  # [s] mission time of the last advance
         # (tau [s], the reference's setpoint there) of the last sample: the next advance
         # takes its lead from it rather than sampling the same tau again
@@ -701,7 +726,7 @@ class PacedReference:
         self.delay_s += (1.0 - self.rate) * dt  # the rate held since the last advance
         self.rate += step
         self.rate_change = step / dt
-        self.stopped_s = self.stopped_s + dt if self.rate == 0.0 else 0.0
+        self.stopped_s = self.stopped_s + dt if self.rate < STOPPED_RATE else 0.0
         self._t = t
 
     def lead(self, position: np.ndarray) -> float:
@@ -718,6 +743,11 @@ class PacedReference:
     def done(self, t: float) -> bool:
         """True once the clock at mission time ``t`` [s] is at or past the reference's end."""
         return self.reference.done(self.clock(t))
+
+    def unreached(self, t: float) -> np.ndarray:
+        """(k, 3) the reference's points [m] its clock has not reached at mission time
+        ``t`` [s] (:meth:`Reference.reached`), in path order."""
+        return self.points[self.reference.reached(self.clock(t)) :]
 
     def sample(self, t: float) -> Setpoint:
         """The setpoint at mission time ``t`` [s] (class docstring)."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -481,3 +482,54 @@ def test_a_jump_of_the_estimate_gives_a_new_path_from_where_it_now_is() -> None:
     # kept, the path is 0.3 m from the estimate: a step for the position loop
     task, m, gap, _ = _fly_through_a_jump(MissionConfig(replan_jump_m=math.inf))
     assert len(task.times) == 1 and m.jumps == 0 and gap > 0.29
+
+
+def _fly_held(m: Mission, hold_x: Callable[[Mission], float], until_s: float = 80.0):  # noqa: ANN202
+    """Fly ``m`` with a perfect follower that cannot pass x = ``hold_x(m)`` [m] (something
+    only the vehicle meets: the guard braking it). Returns the (n, 3) positions flown."""
+    pos, t, flown = HOME.copy(), 0.0, []
+    while t < until_s and not m.finished:
+        out = m.update(t, _estimate(t, pos))
+        if out.armed:
+            pos = out.setpoint.position.copy()
+            pos[0] = min(pos[0], hold_x(m))
+        flown.append(pos.copy())
+        t += 0.01
+    return np.array(flown)
+
+
+WAYPOINTS = np.array([[5.0, 2.0, 1.0], [5.0, 4.0, 1.0]])
+
+
+def test_a_waypoint_path_held_back_flies_on_to_the_waypoints_left() -> None:
+    # held at x = 2.5 m until the path is given up (its clock stood pace_stall_s), then let
+    # go: the vehicle flies on from there through both waypoints (it had landed at the hold)
+    m = Mission(WaypointTask(WAYPOINTS.copy()), MissionConfig())
+    flown = _fly_held(m, lambda m: 2.5 if m.stalls == 0 else math.inf)
+    assert m.finished and m.failure is None and m.stalls == 1
+    for w in WAYPOINTS:
+        assert np.linalg.norm(flown - w, axis=1).min() < 0.06  # a blended corner: 5 cm
+
+
+def test_a_waypoint_held_back_from_twice_is_not_reachable() -> None:
+    m = Mission(WaypointTask(WAYPOINTS.copy()), MissionConfig())
+    flown = _fly_held(m, lambda m: 2.5)
+    assert m.finished and m.stalls == 2
+    assert m.failure == "waypoint 1 (5, 2, 1) not reached: held back 2.50 m from it twice"
+    assert flown[:, 1].max() < HOME[1] + 1e-9  # never went on to the second waypoint
+
+
+def test_a_jump_on_a_waypoint_path_flies_on_to_the_waypoints_left() -> None:
+    # the estimate jumps 0.3 m north at x = 3 m: the path is given up and the vehicle flies
+    # on from the new estimate through both waypoints (it had landed there)
+    m = Mission(WaypointTask(np.array([[5.0, 2.0, 1.0], [5.0, 4.0, 1.0]])), MissionConfig())
+    pos, t, offset, setpoints = HOME.copy(), 0.0, np.zeros(3), []
+    while t < 60.0 and not m.finished:
+        if pos[0] > 3.0:
+            offset[1] = 0.3
+        out = m.update(t, _estimate(t, pos + offset))
+        pos = out.setpoint.position - offset if out.armed else pos
+        setpoints.append(out.setpoint.position)
+        t += 0.01
+    assert m.finished and m.failure is None and m.jumps == 1
+    assert np.linalg.norm(np.array(setpoints)[:, :2] - [5.0, 4.0], axis=1).min() < 1e-6

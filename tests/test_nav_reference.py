@@ -409,3 +409,21 @@ def test_a_led_acceleration_feed_forward_follows_the_reference_closer() -> None:
     error, top = _tracking(0.25)
     # (0.149 m/s RMS and 1.32 m/s at the top without the lead, 0.051 and 1.11 with it)
     assert error < 0.5 * late_error and top < late_top - 0.15
+
+
+def test_each_point_is_reached_where_the_reference_comes_to_it(
+    ref: Reference, samples: dict[str, np.ndarray]
+) -> None:
+    """``reached`` counts the points passed: it steps by one at a time, at each point (a
+    stop or a pivot) or at the middle of its blended corner, corner_deviation_m from it."""
+    counts = np.array([ref.reached(float(t)) for t in samples["t"]])
+    assert counts[0] == 0 and counts[-1] == len(ref.points)
+    assert set(np.diff(counts)) <= {0, 1}
+    steps = np.flatnonzero(np.diff(counts)) + 1  # the samples where a point is reached
+    assert list(counts[steps]) == list(range(1, len(ref.points) + 1))
+    for k, i in enumerate(steps):
+        gap = np.linalg.norm(samples["position"][i] - ref.points[k])
+        assert gap < ref.corner_deviation_m + 1e-3, (k, gap)
+        if k:  # a point is not counted before the reference is near it
+            before = np.linalg.norm(samples["position"][i - 2] - ref.points[k])
+            assert before > gap or gap < 1e-3
