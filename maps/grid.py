@@ -232,6 +232,21 @@ class OccupancyGrid:
             self.free_thresh,
         )
 
+    def region(self, x0: int, y0: int, x1: int, y1: int) -> OccupancyGrid:
+        """The cells of columns [x0, x1) and rows [y0, y1) (x1 > x0, y1 > y0), unknown where
+        the grid does not reach (a map built in flight does not reach everywhere yet): a copy,
+        its origin at the region's first cell corner."""
+        if x1 <= x0 or y1 <= y0:
+            raise ValueError(f"empty region [{x0}, {x1}) x [{y0}, {y1})")
+        prob = np.full((y1 - y0, x1 - x0), np.nan, dtype=np.float32)
+        cx0, cy0 = max(x0, 0), max(y0, 0)
+        cx1, cy1 = min(x1, self.width), min(y1, self.height)
+        if cx1 > cx0 and cy1 > cy0:
+            prob[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0] = self.prob[cy0:cy1, cx0:cx1]
+        ox, oy = self.grid_to_world(np.array([float(x0), float(y0)]))
+        return OccupancyGrid(prob, self.resolution, (float(ox), float(oy), self.origin[2]),
+                             self.occupied_thresh, self.free_thresh)  # fmt: skip
+
     def copy(self) -> OccupancyGrid:
         """A deep copy (the probability array is copied)."""
         return OccupancyGrid(

@@ -34,7 +34,7 @@ from nav.angles import wrap_angle, yaw_from_quaternion
 from nav.explore import Frontier, FrontierExplorer
 from nav.guard import GuardConfig, ProximityGuard, ScanObstacles
 from nav.msgs import Setpoint, StateEstimate
-from nav.planning import DEFAULT_EFFORT, Planner, window_cspace
+from nav.planning import DEFAULT_EFFORT, Planner, WallClearance, path_length, window_cspace
 from nav.reference import PacedReference, Reference
 
 
@@ -133,48 +133,173 @@ class Task(Protocol):
 
 @dataclass
 class WaypointTask:
-    """Fly straight lines through given waypoints (n, 3) [m], once.
+    """Fly straight lines through given waypoints (n, 3) [m], once, around what the map
+    shows in the way.
 
-    :meth:`next_path` hands the mission every waypoint left in one path; when the mission
-    gives that path up on the way (the guard held the vehicle back, the estimate jumped),
-    :meth:`resume` hands back the waypoints it had not reached, and the next path flies on
-    to them from where the vehicle is. Held back a second time on the way to the same
-    waypoint without coming ``progress_m`` closer to it, the vehicle cannot reach it, and
-    the next :meth:`next_path` raises :class:`maps.errors.MissionError`. (A waypoint the
-    guard stops the vehicle short of is not held back from: the path ends there, and its
-    clock stops only 0.6 m behind its reference.)
+    :meth:`next_path` hands the mission every waypoint left in one path, fitted to the map
+    (the SLAM map as it now is, or the floorplan) within ``lookahead_m`` of the path's
+    start, where ``reach_m`` (the vehicle's radius plus ``clear_m``: the guard's disc) is
+    the nearest the vehicle may come to a wall:
+    - a leg that passes closer than that to a wall, away from its ends (an end that close,
+      the vehicle beside a wall, is judged outside ``reach_m`` of it), is flown around it:
+      OMPL plans it on the map near it, with the planning margin, else a narrower one,
+      unknown space counted free (:meth:`detour`);
+    - a waypoint that close to a wall (but the last) is passed by: the path is planned from
+      the point before it to the next waypoint clear of walls, and the waypoint counts as
+      reached with that one. A door's waypoint that the map, 0.3-0.5 m off, puts in the jamb
+      is flown through the door as mapped.
+    Without a plan the waypoints are flown as given, and the guard stops the vehicle where
+    the laser sees the wall. :meth:`blocked_ahead` is the mission's periodic check of the
+    path within ``lookahead_m`` as the map grows and moves with the estimate. Without them,
+    the user's lines were flown where the map put the estimate: with the estimate 0.3-0.5 m
+    off, into the jambs of doors (docs/planning.md, "Session 30"). ``lookahead_m`` 0: the
+    waypoints are flown as given.
+
+    When the mission gives a path up on the way (blocked ahead, the guard held the vehicle
+    back, the estimate jumped), :meth:`resume` hands back the waypoints it had not reached,
+    and the next path flies on to them from where the vehicle is. Held back a second time
+    on the way to the same waypoint without coming ``progress_m`` closer to it, the vehicle
+    cannot reach it, and the next :meth:`next_path` raises :class:`maps.errors.MissionError`.
+    (A waypoint the guard stops the vehicle short of is not held back from: the path ends
+    there, and its clock stops only 0.6 m behind its reference.)
     """
 
     waypoints: np.ndarray
+    planning: PlanningConfig = field(default_factory=lambda: PlanningConfig())
+    clear_m: float = 0.10  # [m] beyond the robot radius: 5 cm beyond the guard's 0.30 m
+    lookahead_m: float = 4.0  # [m]
+    detour_pad_m: float = 3.0  # [m] a detour is planned within this of its leg's box
     progress_m: float = 0.25  # [m]
     _left: np.ndarray | None = field(default=None, init=False)  # (k, 3) not handed out [m]
     _given: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), init=False)
+    # (n, 3) the path handed out last, the row in it at which each waypoint of ``_given``
+    # is reached, and the rows handed out as given (no plan), which blocked_ahead lets be
+    _path: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), init=False)
+    _rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int), init=False)
+    _as_given: set[int] = field(default_factory=set, init=False)
     # (waypoints left, distance [m] to the next one) when the vehicle was last held back
     _held: tuple[int, float] | None = field(default=None, init=False)
     _unreachable: str | None = field(default=None, init=False)
+    _count: int = field(default=0, init=False)  # waypoints, consecutive repeats as one
+
+    @property
+    def reach_m(self) -> float:
+        """[m] the nearest a path may come to a wall: the radius plus ``clear_m``."""
+        return self.planning.robot_radius_m + self.clear_m
 
     def next_path(self, position: np.ndarray, grid: OccupancyGrid | None) -> np.ndarray | None:
-        """``position`` (3,) [m] and every waypoint left, or None when none is."""
+        """``position`` (3,) [m] and every waypoint left, fitted to ``grid`` (class
+        docstring), or None when no waypoint is left."""
         if self._unreachable is not None:
             raise MissionError(self._unreachable)
         if self._left is None:
-            self._left = np.asarray(self.waypoints, dtype=float).reshape(-1, 3)
+            w = np.asarray(self.waypoints, dtype=float).reshape(-1, 3)
+            keep = np.concatenate([[True], np.linalg.norm(np.diff(w, axis=0), axis=1) > 1e-6])
+            self._left = w[keep]  # as the reference keeps them: counted alike (resume)
+            self._count = len(self._left)
         if not len(self._left):
             return None
         self._given, self._left = self._left, self._left[:0]
-        return np.vstack([position, self._given])
+        path, rows = [np.asarray(position, dtype=float)], []
+        as_given: set[int] = set()
+        passed: list[np.ndarray] = []  # waypoints passed by, too near a wall
+        run = 0.0  # [m] along the path to its last point
+        for i, w in enumerate(self._given):
+            a = path[-1]
+            # the map, where the path is fitted to it: within the lookahead, and on to the
+            # first waypoint clear of walls after one passed by
+            fit = grid if run < self.lookahead_m or passed else None
+            if fit is not None and i < len(self._given) - 1 and self._too_near(fit, w):
+                passed.append(w)
+                continue
+            start = len(path)  # a is row start - 1
+            blocked = fit is not None and (bool(passed) or self._leg_blocked(fit, a, w))
+            plan = self.detour(fit, a, w) if fit is not None and blocked else None
+            if plan is not None:  # the waypoints passed by are reached with w
+                path.extend(np.column_stack([plan[1:-1], np.full(len(plan) - 2, w[2])]))
+                path.append(w)
+                rows.extend([len(path) - 1] * (len(passed) + 1))
+            else:
+                stops = [*passed, w]
+                if blocked or (fit is not None and self._too_near(fit, w)):
+                    as_given.update(range(len(path), len(path) + len(stops)))
+                rows.extend(range(len(path), len(path) + len(stops)))
+                path.extend(stops)
+            passed = []
+            run += path_length(np.vstack(path[start - 1 :]))
+        self._path, self._rows, self._as_given = np.vstack(path), np.array(rows), as_given
+        return self._path
+
+    def blocked_ahead(self, ahead: np.ndarray, grid: OccupancyGrid | None) -> bool:
+        """True when, within ``lookahead_m`` of its start, a point of ``ahead`` (k, 3) [m]
+        (the reference's point now, then the points of the last path it has not reached)
+        comes closer to a wall of ``grid`` than ``reach_m``, or a leg between them does (as
+        :meth:`next_path` judges them), unless that point was handed out as given."""
+        if grid is None or len(ahead) < 2:
+            return False
+        first = len(self._path) - (len(ahead) - 1)  # the row of ahead[1] in the last path
+        run = 0.0
+        for j in range(1, len(ahead)):
+            if run >= self.lookahead_m:
+                break
+            a, b = ahead[j - 1], ahead[j]
+            if first + j - 1 not in self._as_given and (
+                self._too_near(grid, b) or self._leg_blocked(grid, a, b)
+            ):
+                return True
+            run += float(np.linalg.norm(b - a))
+        return False
+
+    def _too_near(self, grid: OccupancyGrid, w: np.ndarray) -> bool:
+        """True when ``w`` (3,) [m] is ``reach_m`` or nearer to a wall of ``grid`` (between
+        cell centres): outside the free space of the margin ``clear_m``, to which
+        :meth:`detour` can plan."""
+        near = WallClearance(grid, w[None, :2], self.reach_m).at(w[None, :2])[0]
+        return bool(near <= self.reach_m)
+
+    def _leg_blocked(self, grid: OccupancyGrid, a: np.ndarray, b: np.ndarray) -> bool:
+        """True when the leg from ``a`` to ``b`` (3,) [m] passes closer than ``reach_m`` to a
+        wall of ``grid`` (by more than half a cell; sampled at half a cell), apart from
+        within ``reach_m`` of an end that is itself that close."""
+        reach, res = self.reach_m, grid.resolution
+        length = float(np.hypot(*(b[:2] - a[:2])))
+        n = int(math.ceil(2.0 * length / res)) + 1
+        along = np.linspace(0.0, length, n)  # [m]
+        pts = a[:2] + np.linspace(0.0, 1.0, n)[:, None] * (b[:2] - a[:2])
+        near = WallClearance(grid, np.array([a[:2], b[:2]]), reach).at(pts)
+        judged = ~(((along < reach) & (near[0] < reach)) |
+                   ((length - along < reach) & (near[-1] < reach)))  # fmt: skip
+        return bool(np.any(near[judged] < reach - 0.5 * res))
+
+    def detour(self, grid: OccupancyGrid, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        """(n, 2) a path [m] from ``a`` to ``b`` (3,) [m] planned by OMPL on ``grid`` within
+        ``detour_pad_m`` of the leg, unknown space free, with the planning margin, else the
+        narrow margin, else ``clear_m`` (the margin at which the waypoints judged clear of
+        walls are free); None when none finds one."""
+        cfg = self.planning
+        pad = self.detour_pad_m
+        box = np.array([np.minimum(a[:2], b[:2]) - pad, np.maximum(a[:2], b[:2]) + pad])
+        lo, hi = np.floor(grid.world_to_grid(box)).astype(int)
+        window = grid.region(int(lo[0]), int(lo[1]), int(hi[0]) + 1, int(hi[1]) + 1)
+        for margin in (cfg.margin_m, cfg.narrow_margin_m, self.clear_m):
+            planner = Planner(window, cfg.robot_radius_m, margin, unknown_is_free=True, seed=0)
+            try:
+                return planner.plan(a[:2], b[:2], cfg.plan_effort)
+            except MissionError:
+                continue
+        return None
 
     def resume(self, unreached: np.ndarray, position: np.ndarray, held_back: bool) -> None:
         """The mission gave up the last path with its points ``unreached`` (k, 3) [m] (its
-        tail is the waypoints not reached) and the vehicle at ``position`` (3,) [m];
+        tail is that of the last path handed out) and the vehicle at ``position`` (3,) [m];
         ``held_back``: because the vehicle could not follow it (class docstring)."""
-        left = self._given[len(self._given) - min(len(unreached), len(self._given)) :]
+        left = self._given[self._rows >= len(self._path) - len(unreached)]
         if held_back and len(left):
             gap = float(np.linalg.norm(np.asarray(position, dtype=float) - left[0]))
             held = self._held
             if held is not None and held[0] == len(left) and gap > held[1] - self.progress_m:
                 x, y, z = left[0]
-                number = len(self.waypoints) - len(left) + 1
+                number = self._count - len(left) + 1
                 self._unreachable = (f"waypoint {number} ({x:g}, {y:g}, {z:g}) not reached: "
                                      f"held back {gap:.2f} m from it twice")  # fmt: skip
             else:
@@ -783,13 +908,20 @@ class Mission:
 
     def _replan_due(self, t: float, grid: OccupancyGrid | None) -> bool:
         """At ``replan_interval_s``: ask the task whether the remaining path still holds (the
-        way home's check when flying home)."""
-        name = "home_path_blocked" if self.mode == Mode.RETURN_HOME else "path_blocked"
-        check = getattr(self.task, name, None)
-        if check is None or t - self._last_replan_check < self.config.replan_interval_s:
+        way home's check when flying home; a task's ``blocked_ahead`` is given the path from
+        the reference's point now on, ``path_blocked`` the whole path)."""
+        home = self.mode == Mode.RETURN_HOME
+        ahead = None if home else getattr(self.task, "blocked_ahead", None)
+        check = getattr(self.task, "home_path_blocked" if home else "path_blocked", None)
+        if (check is None and ahead is None) or (
+            t - self._last_replan_check < self.config.replan_interval_s
+        ):
             return False
         self._last_replan_check = t
         assert self._reference is not None
+        if ahead is not None:
+            return bool(ahead(self._reference.ahead(t), grid))
+        assert check is not None
         remaining = self._reference.points  # conservative: the whole current path
         return bool(check(remaining, grid))
 

@@ -414,6 +414,40 @@ def window_cspace(
     return ConfigurationSpace(window, robot_radius_m, margin_m), g - lo
 
 
+class WallClearance:
+    """The distance to the walls of a map near some points: the distance field of the map's
+    region around the points' box, padded by ``pad_m`` (so it is the whole map's within
+    ``pad_m`` of them).
+
+    Parameters
+    ----------
+    grid
+        The map; its occupied cells are the walls (unknown and free cells are not, nor is
+        anything off the map: one built in flight does not reach everywhere yet).
+    xy
+        (n, 2) the points [m] in W.
+    pad_m
+        How far around the points' box the field is exact [m].
+    """
+
+    def __init__(self, grid: OccupancyGrid, xy: np.ndarray, pad_m: float) -> None:
+        g = grid.world_to_grid(np.asarray(xy, dtype=float).reshape(-1, 2))
+        pad = int(math.ceil(pad_m / grid.resolution)) + 2
+        lo = np.floor(g.min(axis=0)).astype(int) - pad
+        hi = np.floor(g.max(axis=0)).astype(int) + pad + 1
+        self.window = grid.region(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))
+        self.field = self.window.distance_field()  # (h, w) [m], inf without a wall
+
+    def at(self, xy: np.ndarray) -> np.ndarray:
+        """(n,) the distance [m] from each point (n, 2) [m] to the nearest wall cell centre
+        (that of its cell; inf off the region)."""
+        cells = np.floor(self.window.world_to_grid(np.asarray(xy, dtype=float))).astype(int)
+        inside = np.all((cells >= 0) & (cells < (self.window.width, self.window.height)), axis=1)
+        out = np.full(len(cells), np.inf)
+        out[inside] = self.field[cells[inside, 1], cells[inside, 0]]
+        return out
+
+
 def path_length(path: np.ndarray) -> float:
     """Length of an (n, d) polyline, in the unit of its coordinates."""
     path = np.asarray(path, dtype=float)

@@ -749,6 +749,11 @@ class PacedReference:
         ``t`` [s] (:meth:`Reference.reached`), in path order."""
         return self.points[self.reference.reached(self.clock(t)) :]
 
+    def ahead(self, t: float) -> np.ndarray:
+        """(k + 1, 3) the path still to fly at mission time ``t`` [s] [m]: the reference's
+        position on its clock, then :meth:`unreached`."""
+        return np.vstack([self._at(self.clock(t)).position, self.unreached(t)])
+
     def sample(self, t: float) -> Setpoint:
         """The setpoint at mission time ``t`` [s] (class docstring)."""
         tau = self.clock(t)

@@ -84,3 +84,20 @@ def test_a_window_is_the_same_cells_in_the_same_place() -> None:
     np.testing.assert_array_equal(w.prob, g.prob[0:6, 25:30])
     cells = np.array([[0, 0], [4, 5], [2, 3]])
     np.testing.assert_allclose(w.cell_to_world(cells), g.cell_to_world(cells + [25, 0]))
+
+
+def test_a_region_is_the_same_cells_in_the_same_place_and_unknown_beyond_the_map() -> None:
+    prob = np.random.default_rng(1).uniform(0.0, 1.0, (20, 30))
+    g = OccupancyGrid(prob, 0.1, (1.0, -2.0, math.radians(30.0)))
+    r = g.region(25, -4, 40, 6)  # columns 25..39, rows -4..5: 5 x 10 cells on the map
+    assert (r.width, r.height) == (15, 10)
+    np.testing.assert_array_equal(r.prob[4:, :5], g.prob[0:6, 25:30])
+    assert np.isnan(r.prob[:4]).all() and np.isnan(r.prob[:, 5:]).all()
+    cells = np.array([[0, 0], [14, 9], [2, 7]])
+    np.testing.assert_allclose(r.cell_to_world(cells), g.cell_to_world(cells + [25, -4]))
+    off = g.region(-10, -10, -5, -5)  # wholly off the map
+    assert off.prob.shape == (5, 5) and off.unknown_mask().all()
+    r.prob[5, 0] = 0.25  # a copy: the map is not changed
+    assert g.prob[1, 25] != np.float32(0.25)
+    with pytest.raises(ValueError, match="empty region"):
+        g.region(3, 3, 3, 5)

@@ -185,7 +185,7 @@ def _fly_to_wall(tmp_path: Path, start_x: float, goal_x: float, duration_s: floa
     cfg = load_config(None, {"localization": "map", "seed": 2})
     if radius_m is not None:
         cfg.guard = dataclasses.replace(cfg.guard, radius_m=radius_m)
-    task = WaypointTask(np.array([[goal_x, 1.5, 1.0]]))
+    task = WaypointTask(np.array([[goal_x, 1.5, 1.0]]), lookahead_m=0.0)  # flown as given
     sim = build_simulation(map_file, (start_x, 1.5, 0.0), task, cfg)
     record = sim.run(duration_s)
     return sim, record, np.asarray(record.truth)[:, 0]

@@ -533,3 +533,161 @@ def test_a_jump_on_a_waypoint_path_flies_on_to_the_waypoints_left() -> None:
         t += 0.01
     assert m.finished and m.failure is None and m.jumps == 1
     assert np.linalg.norm(np.array(setpoints)[:, :2] - [5.0, 4.0], axis=1).min() < 1e-6
+
+
+def _cells_from_walls(grid, xy: np.ndarray) -> np.ndarray:  # noqa: ANN001
+    """(n,) distance [m] from each world point (n, 2) to the nearest occupied cell centre."""
+    from scipy.spatial import cKDTree
+
+    occ = np.argwhere(grid.occupied_mask())[:, ::-1] + 0.5
+    return cKDTree(grid.grid_to_world(occ)).query(xy)[0]
+
+
+def test_a_waypoint_leg_past_a_door_jamb_is_flown_around_it_through_the_door() -> None:
+    # the line from (3, 3.15) to (5, 3.15) passes 0.15 m from the door's jamb at (4, 3.0):
+    # it is planned around through the door, with the planning margin; the leg before it,
+    # clear of walls, stays one straight line
+    grid = _room_with_a_wide_door()
+    task = WaypointTask(np.array([[3.0, 3.15, 1.0], [5.0, 3.15, 1.0]]))
+    path = task.next_path(np.array([1.0, 3.15, 1.0]), grid)
+    assert path is not None
+    np.testing.assert_allclose(path[:2], [[1.0, 3.15, 1.0], [3.0, 3.15, 1.0]])
+    np.testing.assert_allclose(path[-1], [5.0, 3.15, 1.0])
+    assert len(path) > 3 and np.all(path[:, 2] == 1.0)
+    legs = zip(path[1:-1], path[2:], strict=True)
+    dense = np.vstack([np.linspace(a, b, 50) for a, b in legs])[:, :2]
+    cfg = task.planning
+    assert _cells_from_walls(grid, dense).min() >= cfg.robot_radius_m + cfg.margin_m - 0.01
+    assert not task.blocked_ahead(path, grid)  # the detour is clear of the check's band
+    # straight, it would have passed the jamb at 0.15 m
+    line = np.linspace([3.0, 3.15], [5.0, 3.15], 200)
+    assert _cells_from_walls(grid, line).min() < 0.2
+
+
+def test_a_waypoint_leg_with_no_way_around_is_flown_straight_and_not_checked_again() -> None:
+    grid = _room_with_a_wide_door()
+    closed = grid.prob.copy()
+    closed[:, 79:81] = 1.0  # the door shut: the wall from y = 0 to 5 m
+    from maps.grid import OccupancyGrid
+
+    shut = OccupancyGrid(closed, grid.resolution, grid.origin)
+    task = WaypointTask(np.array([[6.0, 2.0, 1.0]]))
+    path = task.next_path(np.array([2.0, 2.0, 1.0]), shut)
+    np.testing.assert_allclose(path, [[2.0, 2.0, 1.0], [6.0, 2.0, 1.0]])
+    assert not task.blocked_ahead(path, shut)  # the guard stops it: no replanning each second
+    # the same leg, handed out on the open map, is planned through the door; on the shut
+    # map the check finds it blocked
+    task = WaypointTask(np.array([[6.0, 2.0, 1.0]]))
+    path = task.next_path(np.array([2.0, 2.0, 1.0]), grid)
+    assert path[:, 1].max() > 3.0 and task.blocked_ahead(path, shut)
+
+
+def test_a_wall_appearing_across_a_waypoint_leg_blocks_it_within_the_lookahead() -> None:
+    grid = _room_with_a_wide_door()  # the leg along y = 1 m, x 4.5-7.5 m, is clear
+    task = WaypointTask(np.array([[7.5, 1.0, 1.0]]))
+    path = task.next_path(np.array([4.5, 1.0, 1.0]), grid)
+    np.testing.assert_allclose(path, [[4.5, 1.0, 1.0], [7.5, 1.0, 1.0]])
+    assert not task.blocked_ahead(path, grid)
+    moved = grid.prob.copy()
+    moved[10:30, 119:121] = 1.0  # a crate across it at x = 6 m, y 0.5-1.5 m
+    from maps.grid import OccupancyGrid
+
+    new = OccupancyGrid(moved, grid.resolution, grid.origin)
+    assert task.blocked_ahead(path, new)
+    # a leg that starts beyond the lookahead is not checked yet
+    two = np.array([[5.5, 1.0, 1.0], [7.5, 1.0, 1.0]])
+    near, far = WaypointTask(two.copy()), WaypointTask(two.copy(), lookahead_m=0.5)
+    start = np.array([4.5, 1.0, 1.0])
+    assert near.blocked_ahead(near.next_path(start, grid), new)
+    assert not far.blocked_ahead(far.next_path(start, grid), new)
+
+
+def test_a_waypoint_the_map_puts_in_a_jamb_is_passed_by_through_the_door() -> None:
+    # the door's waypoint (4.0, 3.1) lies 0.05 m from the jamb at (4, 3.0) on this map (a
+    # SLAM map 0.3-0.5 m off puts it there): the path is planned from the point before it
+    # to the next waypoint, through the door, and it counts as reached with that one
+    grid = _room_with_a_wide_door()
+    waypoints = np.array([[3.0, 2.0, 1.0], [4.0, 3.1, 1.0], [5.0, 2.0, 1.0], [6.0, 2.0, 1.0]])
+    task = WaypointTask(waypoints.copy())
+    path = task.next_path(np.array([2.0, 2.0, 1.0]), grid)
+    assert path is not None
+    np.testing.assert_allclose(path[:2], [[2.0, 2.0, 1.0], [3.0, 2.0, 1.0]])
+    np.testing.assert_allclose(path[-2:], waypoints[2:])
+    assert not np.any(np.all(np.isclose(path, waypoints[1]), axis=1))  # passed by
+    legs = zip(path[1:-2], path[2:-1], strict=True)
+    dense = np.vstack([np.linspace(a, b, 50) for a, b in legs])[:, :2]
+    cfg = task.planning
+    assert _cells_from_walls(grid, dense).min() >= cfg.robot_radius_m + cfg.narrow_margin_m - 0.01
+    assert not task.blocked_ahead(path, grid)
+    # given up on the planned leg, the door's waypoint is handed back with the next one
+    task.resume(path[3:], path[2], held_back=False)
+    assert task.next_path(path[2], grid) is not None
+    np.testing.assert_allclose(task._given, waypoints[1:])
+
+
+def test_a_last_waypoint_beside_a_wall_is_flown_as_given_and_not_checked_again() -> None:
+    # (6, 0.25) is 0.15 m from the south wall's face: the guard stops the vehicle short
+    grid = _room_with_a_wide_door()
+    task = WaypointTask(np.array([[6.0, 0.25, 1.2]]))
+    path = task.next_path(np.array([6.0, 2.5, 1.2]), grid)
+    np.testing.assert_allclose(path, [[6.0, 2.5, 1.2], [6.0, 0.25, 1.2]])
+    assert not task.blocked_ahead(path, grid)
+
+
+def test_waypoints_beyond_the_map_built_so_far_are_flown_as_given() -> None:
+    # a SLAM map does not reach everywhere yet: off it there are no walls to keep clear of
+    grid = _room_with_a_wide_door()  # 8 x 5 m
+    task = WaypointTask(np.array([[12.0, 1.0, 1.0], [20.0, 9.0, 1.0]]))
+    path = task.next_path(np.array([10.0, 1.0, 1.0]), grid)
+    np.testing.assert_allclose(path, [[10.0, 1.0, 1.0], [12.0, 1.0, 1.0], [20.0, 9.0, 1.0]])
+    assert not task.blocked_ahead(path, grid)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_fitted_waypoint_path_is_not_blocked_on_the_map_it_was_fitted_to(seed: int) -> None:
+    """Whatever the waypoints, the path next_path hands out on a map is one blocked_ahead
+    lets be on that map (else the mission replans it every second, and the vehicle, from
+    rest at each new path, does not get on)."""
+    grid = _room_with_a_wide_door(crate=True)
+    rng = np.random.default_rng(seed)
+    waypoints = np.column_stack([rng.uniform(0.3, 7.7, (12, 2)) * [1.0, 4.6 / 7.4], np.ones(12)])
+    task = WaypointTask(waypoints, lookahead_m=6.0)
+    position = np.array([1.0, 1.0, 1.0])
+    while (path := task.next_path(position, grid)) is not None:
+        assert not task.blocked_ahead(path, grid)
+        # on along it: hand back all but the first waypoint left
+        task.resume(path[task._rows[0] + 1 :], path[task._rows[0]], held_back=False)
+        position = path[task._rows[0]] if len(task._rows) else position
+        if not len(task._left):
+            break
+
+
+def test_a_detour_may_go_beyond_the_map_built_so_far() -> None:
+    # a 4 x 4 m map, all unknown but for a wall at x = 2 m, y 0-3.5 m: the leg to (6, 1.5),
+    # beyond the map's east edge, is planned around the wall's nearer, south end, which is
+    # the map's edge: the detour leaves the map
+    from maps.grid import OccupancyGrid
+
+    states = np.full((80, 80), -1)
+    states[:70, 39:41] = 100
+    grid = OccupancyGrid.from_states(states, 0.05)
+    task = WaypointTask(np.array([[6.0, 1.5, 1.0]]))
+    path = task.next_path(np.array([1.0, 1.5, 1.0]), grid)
+    assert path is not None and len(path) > 2
+    np.testing.assert_allclose(path[-1], [6.0, 1.5, 1.0])
+    assert path[:, 1].min() < -task.reach_m + 0.01
+    assert not task.blocked_ahead(path, grid)
+
+
+def test_a_waypoint_clear_of_walls_can_be_planned_to() -> None:
+    # (4.28, 3.23) is 0.354 m from the door jamb's top cell centre (4.025, 2.975): clear of
+    # walls for the task (reach_m 0.35 m), inside both planning margins' bands (0.475 and
+    # 0.375 m); the detour's last margin, clear_m, is the task's own, so it plans to it
+    grid = _room_with_a_wide_door()
+    task = WaypointTask(np.zeros((0, 3)))
+    b = np.array([4.28, 3.23, 1.0])
+    assert not task._too_near(grid, b)
+    assert task._leg_blocked(grid, np.array([2.0, 2.0, 1.0]), b)  # past the jamb at 0.08 m
+    plan = task.detour(grid, np.array([2.0, 2.0, 1.0]), b)
+    assert plan is not None
+    np.testing.assert_allclose(plan[-1], b[:2])
