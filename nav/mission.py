@@ -109,6 +109,12 @@ class MissionConfig:
     manual_yaw_rate_radps: float = 1.0  # [rad/s] full stick yaw rate
     manual_timeout_s: float = 0.5  # [s] sticks without update count as released
     replan_interval_s: float = 1.0  # [s] how often the remaining path is re-checked
+    # [m] waypoint missions: the path is fitted to the map this far ahead (WaypointTask;
+    # 0: the waypoints are flown as given), and kept this far beyond the robot radius from
+    # walls. At 0.05 (the guard's 0.30 m) 2 of 10 warehouse SLAM loops touched, at 0.10 none
+    # (docs/planning.md, "Session 30")
+    waypoint_lookahead_m: float = 4.0
+    waypoint_clear_m: float = 0.10
     task_deadline_s: float = math.inf  # [s] after this the task ends: return home and land
 
 
@@ -138,16 +144,16 @@ class WaypointTask:
 
     :meth:`next_path` hands the mission every waypoint left in one path, fitted to the map
     (the SLAM map as it now is, or the floorplan) within ``lookahead_m`` of the path's
-    start, where ``reach_m`` (the vehicle's radius plus ``clear_m``: the guard's disc) is
-    the nearest the vehicle may come to a wall:
+    start, where ``reach_m`` (the vehicle's radius plus ``clear_m``: 0.35 m, 5 cm beyond
+    the guard's disc) is the nearest the vehicle may come to a wall:
     - a leg that passes closer than that to a wall, away from its ends (an end that close,
       the vehicle beside a wall, is judged outside ``reach_m`` of it), is flown around it:
       OMPL plans it on the map near it, with the planning margin, else a narrower one,
       unknown space counted free (:meth:`detour`);
     - a waypoint that close to a wall (but the last) is passed by: the path is planned from
       the point before it to the next waypoint clear of walls, and the waypoint counts as
-      reached with that one. A door's waypoint that the map, 0.3-0.5 m off, puts in the jamb
-      is flown through the door as mapped.
+      reached at the plan's vertex nearest it. A door's waypoint that the map, 0.3-0.5 m
+      off, puts in the jamb is flown through the door as mapped.
     Without a plan the waypoints are flown as given, and the guard stops the vehicle where
     the laser sees the wall. :meth:`blocked_ahead` is the mission's periodic check of the
     path within ``lookahead_m`` as the map grows and moves with the estimate. Without them,
@@ -166,8 +172,8 @@ class WaypointTask:
 
     waypoints: np.ndarray
     planning: PlanningConfig = field(default_factory=lambda: PlanningConfig())
-    clear_m: float = 0.10  # [m] beyond the robot radius: 5 cm beyond the guard's 0.30 m
-    lookahead_m: float = 4.0  # [m]
+    clear_m: float = MissionConfig.waypoint_clear_m  # [m] beyond the robot radius
+    lookahead_m: float = MissionConfig.waypoint_lookahead_m  # [m]
     detour_pad_m: float = 3.0  # [m] a detour is planned within this of its leg's box
     progress_m: float = 0.25  # [m]
     _left: np.ndarray | None = field(default=None, init=False)  # (k, 3) not handed out [m]
@@ -181,6 +187,13 @@ class WaypointTask:
     _held: tuple[int, float] | None = field(default=None, init=False)
     _unreachable: str | None = field(default=None, init=False)
     _count: int = field(default=0, init=False)  # waypoints, consecutive repeats as one
+
+    @classmethod
+    def flown(cls, waypoints: np.ndarray, config: MissionConfig) -> WaypointTask:
+        """The task for ``waypoints`` (n, 3) [m], fitted as ``config`` says
+        (``waypoint_lookahead_m``, ``waypoint_clear_m``)."""
+        return cls(waypoints, clear_m=config.waypoint_clear_m,
+                   lookahead_m=config.waypoint_lookahead_m)  # fmt: skip
 
     @property
     def reach_m(self) -> float:
@@ -215,10 +228,11 @@ class WaypointTask:
             start = len(path)  # a is row start - 1
             blocked = fit is not None and (bool(passed) or self._leg_blocked(fit, a, w))
             plan = self.detour(fit, a, w) if fit is not None and blocked else None
-            if plan is not None:  # the waypoints passed by are reached with w
+            if plan is not None:
                 path.extend(np.column_stack([plan[1:-1], np.full(len(plan) - 2, w[2])]))
                 path.append(w)
-                rows.extend([len(path) - 1] * (len(passed) + 1))
+                rows.extend(self._passed_rows(np.vstack(path[start:]), passed, start))
+                rows.append(len(path) - 1)
             else:
                 stops = [*passed, w]
                 if blocked or (fit is not None and self._too_near(fit, w)):
@@ -229,6 +243,19 @@ class WaypointTask:
             run += path_length(np.vstack(path[start - 1 :]))
         self._path, self._rows, self._as_given = np.vstack(path), np.array(rows), as_given
         return self._path
+
+    @staticmethod
+    def _passed_rows(plan: np.ndarray, passed: list[np.ndarray], first: int) -> list[int]:
+        """The rows at which the waypoints ``passed`` by (each (3,) [m], in order) count as
+        reached: each at the vertex of ``plan`` (k, 3) [m] (rows ``first`` on) nearest it,
+        in order. Counted as reached at the plan's end instead, a waypoint the vehicle had
+        flown past was handed back when the plan was given up, and the next path flew back
+        to it (office loop, seed 4, 85 s)."""
+        rows, k = [], 0
+        for p in passed:
+            k += int(np.argmin(np.linalg.norm(plan[k:] - p, axis=1)))
+            rows.append(first + k)
+        return rows
 
     def blocked_ahead(self, ahead: np.ndarray, grid: OccupancyGrid | None) -> bool:
         """True when, within ``lookahead_m`` of its start, a point of ``ahead`` (k, 3) [m]

@@ -263,7 +263,8 @@ def _build_task(spec: RunSpec, map_file: MapFile, cfg: ScenarioConfig, start: tu
     z = cruise_height(map_file)
     cfg.mission = dataclasses.replace(cfg.mission, cruise_z_m=z)
     if spec.mission == "fly":
-        return WaypointTask(tour_waypoints(map_file, start[:2], spec.seed, spec.tour_goals, z))
+        tour = tour_waypoints(map_file, start[:2], spec.seed, spec.tour_goals, z)
+        return WaypointTask.flown(tour, cfg.mission)
     if spec.mission == "goto":
         from nav.mission import GotoTask
 

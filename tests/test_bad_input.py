@@ -214,6 +214,11 @@ CASES = [
             ("zero-physics-rate", "rates: {physics_hz: 0}\n", "rates.physics_hz"),
             ("rate-not-a-divisor", "rates: {physics_hz: 1200}\n", "attitude rate 500 Hz"),
             ("cruise-above-ceiling", "mission: {cruise_z_m: 10}\n", "mission.cruise_z_m"),
+            (
+                "negative-clearance",
+                "mission: {waypoint_clear_m: -0.1}\n",
+                "mission.waypoint_clear_m: must be >= 0",
+            ),  # fmt: skip
         ]
     ),
     ("seed-negative", lambda d: _fly("office", "--seed", "-1"), "--seed: must be >= 0"),

@@ -605,7 +605,8 @@ def test_a_wall_appearing_across_a_waypoint_leg_blocks_it_within_the_lookahead()
 def test_a_waypoint_the_map_puts_in_a_jamb_is_passed_by_through_the_door() -> None:
     # the door's waypoint (4.0, 3.1) lies 0.05 m from the jamb at (4, 3.0) on this map (a
     # SLAM map 0.3-0.5 m off puts it there): the path is planned from the point before it
-    # to the next waypoint, through the door, and it counts as reached with that one
+    # to the next waypoint, through the door, and it counts as reached at the plan's vertex
+    # nearest it
     grid = _room_with_a_wide_door()
     waypoints = np.array([[3.0, 2.0, 1.0], [4.0, 3.1, 1.0], [5.0, 2.0, 1.0], [6.0, 2.0, 1.0]])
     task = WaypointTask(waypoints.copy())
@@ -619,10 +620,18 @@ def test_a_waypoint_the_map_puts_in_a_jamb_is_passed_by_through_the_door() -> No
     cfg = task.planning
     assert _cells_from_walls(grid, dense).min() >= cfg.robot_radius_m + cfg.narrow_margin_m - 0.01
     assert not task.blocked_ahead(path, grid)
-    # given up on the planned leg, the door's waypoint is handed back with the next one
-    task.resume(path[3:], path[2], held_back=False)
-    assert task.next_path(path[2], grid) is not None
-    np.testing.assert_allclose(task._given, waypoints[1:])
+    row = task._rows[1]  # the plan's vertex nearest the door's waypoint
+    assert 2 <= row < len(path) - 2
+    nearest = np.linalg.norm(path[2:-2] - waypoints[1], axis=1).min()
+    assert np.linalg.norm(path[row] - waypoints[1]) == pytest.approx(nearest)
+    # given up before that vertex, the door's waypoint is handed back; after it, it is not
+    # (the next path would fly back to it)
+    for unreached_from, given in ((row, waypoints[1:]), (row + 1, waypoints[2:])):
+        task = WaypointTask(waypoints.copy())
+        path = task.next_path(np.array([2.0, 2.0, 1.0]), grid)
+        task.resume(path[unreached_from:], path[unreached_from - 1], held_back=False)
+        assert task.next_path(path[unreached_from - 1], grid) is not None
+        np.testing.assert_allclose(task._given, given)
 
 
 def test_a_last_waypoint_beside_a_wall_is_flown_as_given_and_not_checked_again() -> None:
@@ -691,3 +700,16 @@ def test_a_waypoint_clear_of_walls_can_be_planned_to() -> None:
     plan = task.detour(grid, np.array([2.0, 2.0, 1.0]), b)
     assert plan is not None
     np.testing.assert_allclose(plan[-1], b[:2])
+
+
+def test_the_mission_config_sets_how_waypoints_are_fitted() -> None:
+    from sim.scenario import load_config
+
+    cfg = load_config(None, {})
+    task = WaypointTask.flown(WAYPOINTS, cfg.mission)
+    assert (task.lookahead_m, task.reach_m) == (4.0, pytest.approx(0.35))
+    cfg.mission = MissionConfig(waypoint_lookahead_m=0.0)
+    # flown as given: the leg past the door's jamb at 0.15 m stays one line
+    task = WaypointTask.flown(np.array([[5.0, 3.15, 1.0]]), cfg.mission)
+    path = task.next_path(np.array([3.0, 3.15, 1.0]), _room_with_a_wide_door())
+    np.testing.assert_allclose(path, [[3.0, 3.15, 1.0], [5.0, 3.15, 1.0]])

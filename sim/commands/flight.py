@@ -301,12 +301,15 @@ def _run_with_progress(sim: Simulation, max_time_s: float) -> None:
 
 
 def run_fly(args: argparse.Namespace) -> int:
-    """``quadnav fly``: take off, fly the waypoints in straight lines, hover 2 s, land."""
+    """``quadnav fly``: take off, fly the waypoints in straight lines, hover 2 s, land. Within
+    4 m ahead, a line that passes within 0.35 m of a wall on the map being flown by, or a
+    waypoint that near one, is planned around it on that map (``--config``: ``mission:
+    {waypoint_lookahead_m: 0}`` flies them as given)."""
     map_file, cfg, start = prepare(args, args.localization)
     waypoints = parse_waypoints(args.waypoints)
     check_waypoints(waypoints, map_file, cfg)
     cfg.mission = _with_cruise(cfg, waypoints[0, 2])
-    return execute(args, map_file, cfg, start, WaypointTask(waypoints))
+    return execute(args, map_file, cfg, start, WaypointTask.flown(waypoints, cfg.mission))
 
 
 def _with_cruise(cfg: ScenarioConfig, z: float):  # noqa: ANN202
