@@ -130,7 +130,9 @@ class MissionOutput:
 class Task(Protocol):
     """Where to go next. ``next_path`` returns (n, 2|3) world points starting at the vehicle,
     or None when the task is complete. It may raise :class:`maps.errors.MissionError` for an
-    unreachable goal."""
+    unreachable goal. The mission also asks, where a task has them: ``path_blocked`` /
+    ``home_path_blocked`` or ``blocked_ahead`` (each ``replan_interval_s``), ``path_after_goal``
+    (approaching the goal) and ``resume`` (a path given up on the way)."""
 
     def next_path(self, position: np.ndarray, grid: OccupancyGrid | None) -> np.ndarray | None:
         """The next path from ``position`` (3,) [m] on the current map, or None when done."""
