@@ -148,8 +148,9 @@ class WaypointTask:
     (the SLAM map as it now is, or the floorplan) within ``lookahead_m`` of the path's
     start, where ``reach_m`` (the vehicle's radius plus ``clear_m``: 0.35 m, 5 cm beyond
     the guard's disc) is the nearest the vehicle may come to a wall:
-    - a leg that passes closer than that to a wall, away from its ends (an end that close,
-      the vehicle beside a wall, is judged outside ``reach_m`` of it), is flown around it:
+    - a leg that passes closer than that to a wall within the lookahead, away from its ends
+      (an end that close, the vehicle beside a wall, is judged outside ``reach_m`` of it),
+      is flown around it:
       OMPL plans it on the map near it, with the planning margin, else a narrower one,
       unknown space counted free (:meth:`detour`);
     - a waypoint that close to a wall (but the last) is passed by: the path is planned from
@@ -228,7 +229,9 @@ class WaypointTask:
                 passed.append(w)
                 continue
             start = len(path)  # a is row start - 1
-            blocked = fit is not None and (bool(passed) or self._leg_blocked(fit, a, w))
+            blocked = fit is not None and (
+                bool(passed) or self._leg_blocked(fit, a, w, self.lookahead_m - run)
+            )
             plan = self.detour(fit, a, w) if fit is not None and blocked else None
             if plan is not None:
                 path.extend(np.column_stack([plan[1:-1], np.full(len(plan) - 2, w[2])]))
@@ -273,7 +276,7 @@ class WaypointTask:
                 break
             a, b = ahead[j - 1], ahead[j]
             if first + j - 1 not in self._as_given and (
-                self._too_near(grid, b) or self._leg_blocked(grid, a, b)
+                self._too_near(grid, b) or self._leg_blocked(grid, a, b, self.lookahead_m - run)
             ):
                 return True
             run += float(np.linalg.norm(b - a))
@@ -286,19 +289,27 @@ class WaypointTask:
         near = WallClearance(grid, w[None, :2], self.reach_m).at(w[None, :2])[0]
         return bool(near <= self.reach_m)
 
-    def _leg_blocked(self, grid: OccupancyGrid, a: np.ndarray, b: np.ndarray) -> bool:
-        """True when the leg from ``a`` to ``b`` (3,) [m] passes closer than ``reach_m`` to a
-        wall of ``grid`` (by more than half a cell; sampled at half a cell), apart from
-        within ``reach_m`` of an end that is itself that close."""
+    def _leg_blocked(
+        self, grid: OccupancyGrid, a: np.ndarray, b: np.ndarray, upto_m: float = math.inf
+    ) -> bool:
+        """True when the first ``upto_m`` [m] of the leg from ``a`` to ``b`` (3,) [m] (the
+        lookahead left: a long leg's far part is judged as the vehicle comes near it, and
+        the map's region judged stays small) pass closer than ``reach_m`` to a wall of
+        ``grid`` (by more than half a cell; sampled at half a cell), apart from within
+        ``reach_m`` of an end that is itself that close."""
         reach, res = self.reach_m, grid.resolution
         length = float(np.hypot(*(b[:2] - a[:2])))
-        n = int(math.ceil(2.0 * length / res)) + 1
-        along = np.linspace(0.0, length, n)  # [m]
-        pts = a[:2] + np.linspace(0.0, 1.0, n)[:, None] * (b[:2] - a[:2])
-        near = WallClearance(grid, np.array([a[:2], b[:2]]), reach).at(pts)
-        judged = ~(((along < reach) & (near[0] < reach)) |
-                   ((length - along < reach) & (near[-1] < reach)))  # fmt: skip
-        return bool(np.any(near[judged] < reach - 0.5 * res))
+        seen = min(length, upto_m)  # [m] of the leg judged
+        if seen <= 0.0:
+            return False
+        n = int(math.ceil(2.0 * seen / res)) + 1
+        along = np.linspace(0.0, seen, n)  # [m]
+        pts = a[:2] + (along / length)[:, None] * (b[:2] - a[:2])
+        near = WallClearance(grid, pts[[0, -1]], reach).at(pts)
+        spared = (along < reach) & (near[0] < reach)
+        if seen == length:
+            spared |= (length - along < reach) & (near[-1] < reach)
+        return bool(np.any(near[~spared] < reach - 0.5 * res))
 
     def detour(self, grid: OccupancyGrid, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         """(n, 2) a path [m] from ``a`` to ``b`` (3,) [m] planned by OMPL on ``grid`` within

@@ -626,9 +626,10 @@ def test_a_waypoint_the_map_puts_in_a_jamb_is_passed_by_through_the_door() -> No
     assert np.linalg.norm(path[row] - waypoints[1]) == pytest.approx(nearest)
     # given up before that vertex, the door's waypoint is handed back; after it, it is not
     # (the next path would fly back to it)
-    for unreached_from, given in ((row, waypoints[1:]), (row + 1, waypoints[2:])):
+    for after, given in ((0, waypoints[1:]), (1, waypoints[2:])):
         task = WaypointTask(waypoints.copy())
-        path = task.next_path(np.array([2.0, 2.0, 1.0]), grid)
+        path = task.next_path(np.array([2.0, 2.0, 1.0]), grid)  # OMPL's plan may differ
+        unreached_from = task._rows[1] + after
         task.resume(path[unreached_from:], path[unreached_from - 1], held_back=False)
         assert task.next_path(path[unreached_from - 1], grid) is not None
         np.testing.assert_allclose(task._given, given)
@@ -713,3 +714,23 @@ def test_the_mission_config_sets_how_waypoints_are_fitted() -> None:
     task = WaypointTask.flown(np.array([[5.0, 3.15, 1.0]]), cfg.mission)
     path = task.next_path(np.array([3.0, 3.15, 1.0]), _room_with_a_wide_door())
     np.testing.assert_allclose(path, [[3.0, 3.15, 1.0], [5.0, 3.15, 1.0]])
+
+
+def test_a_long_legs_far_part_is_judged_as_the_vehicle_comes_near_it() -> None:
+    # along y = 4 m through the door, a crate at x = 7 m, 6.5 m from the leg's start: judged
+    # on its first lookahead_m (4 m) the leg is clear, whole it is not, and from x = 3.5 m on
+    # the crate is within the lookahead (the periodic check then finds it)
+    from maps.grid import OccupancyGrid
+
+    prob = _room_with_a_wide_door().prob.copy()
+    prob[70:90, 139:141] = 1.0
+    grid = OccupancyGrid(prob, 0.05)
+    task = WaypointTask(np.zeros((0, 3)))
+    a, b = np.array([0.5, 4.0, 1.0]), np.array([7.5, 4.0, 1.0])
+    assert not task._leg_blocked(grid, a, b, task.lookahead_m)
+    assert task._leg_blocked(grid, a, b)
+    assert task._leg_blocked(grid, np.array([3.5, 4.0, 1.0]), b, task.lookahead_m)
+    task = WaypointTask(b[None].copy())
+    path = task.next_path(a, grid)
+    np.testing.assert_allclose(path, [a, b])  # handed out straight
+    assert task.blocked_ahead(np.array([[3.5, 4.0, 1.0], b]), grid)
