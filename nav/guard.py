@@ -18,7 +18,13 @@ horizontal position and velocity and ``R`` the guard's radius:
    docs/planning.md, "Session 21").
 1. **Clear of every return.** The setpoint's horizontal position is moved out of the disc of
    radius ``R`` around every return (the deepest first, ``iterations`` times), and its
-   feed-forward velocity and acceleration lose their components toward the return.
+   feed-forward velocity and acceleration lose their components toward the return. While
+   the vehicle itself is within ``R`` of a return, the feed-forward loses its component
+   toward the nearest such return too: only the setpoint's position, outside every disc,
+   draws the vehicle on. Without it a vehicle braked 0.28 m from a door jamb, 0.2 m off its
+   path, was driven into the jamb by the reference's feed-forward from the bend beyond the
+   door (north and east), which the pull of the setpoint's position back to the path
+   (west) did not outweigh (office waypoint loop, seed 1, docs/planning.md, "Session 31").
 2. **Stoppable before the first return ahead.** Along the motion ``u = v / |v|``, the free run
    ``s`` is how far the disc of radius ``R_s`` (``stop_radius_m``, by default ``R``) centred
    at ``p`` moves before it touches a return (a return at ``a`` along and ``l < R_s``
@@ -217,10 +223,11 @@ def _guard(obs, rx, ry, px, py, ux, uy, radius, stop_radius, behind, iterations)
     line first comes within ``behind`` of a return. Rule 1: that point moved out of every
     return's disc of ``radius``, the deepest penetration first, ``iterations`` times. Rule 2:
     how far the disc of ``stop_radius`` at ``(px, py)`` moves along the unit ``(ux, uy)``
-    ((0, 0): not moving) before it touches a return. Returns (x, y, nx, ny, run, hx, hy): the
-    moved point, the unit direction rule 1 last pushed it along ((0, 0) when it was clear),
-    the free run [m] (inf when nothing is ahead) and the unit direction from ``(px, py)`` to
-    the return that ends it ((0, 0) for none).
+    ((0, 0): not moving) before it touches a return. Returns (x, y, nx, ny, run, hx, hy, gx,
+    gy): the moved point, the unit direction rule 1 last pushed it along ((0, 0) when it was
+    clear), the free run [m] (inf when nothing is ahead), the unit direction from
+    ``(px, py)`` to the return that ends it ((0, 0) for none) and the unit direction from
+    ``(px, py)`` to the nearest return within ``radius`` of it ((0, 0) for none).
     """
     rx, ry = _before_returns(obs, px, py, rx, ry, behind)
     r2 = radius * radius
@@ -240,7 +247,17 @@ def _guard(obs, rx, ry, px, py, ux, uy, radius, stop_radius, behind, iterations)
         rx, ry = rx + worst * wx, ry + worst * wy
         nx, ny = wx, wy
     run, hx, hy = _free_run(obs, px, py, ux, uy, stop_radius)
-    return rx, ry, nx, ny, run, hx, hy
+    gx = gy = 0.0  # toward the nearest return within radius of (px, py)
+    best = r2
+    for i in range(obs.shape[0]):
+        dx, dy = obs[i, 0] - px, obs[i, 1] - py
+        d2 = dx * dx + dy * dy
+        if 1e-18 < d2 < best:
+            best, gx, gy = d2, dx, dy
+    if gx != 0.0 or gy != 0.0:
+        d = math.sqrt(best)
+        gx, gy = gx / d, gy / d
+    return rx, ry, nx, ny, run, hx, hy, gx, gy
 
 
 @kernel
@@ -334,6 +351,7 @@ class ProximityGuard:
         # the segment p-sp lies within max(|p - q|, |sp - q|) of q: rule 0 holds too
         if (
             clear_sp >= cfg.radius_m
+            and clear_p >= cfg.radius_m
             and clear_p - cfg.stop_radius_m >= stop
             and clear_p >= cfg.behind_m
         ):
@@ -341,17 +359,22 @@ class ProximityGuard:
         cx, cy, c, s = obstacles.transform  # the kernel works in the returns' own frame
         frx, fry = obstacles.to_frame(float(pos[0]), float(pos[1]))
         fpx, fpy = obstacles.to_frame(float(p[0]), float(p[1]))
-        frx, fry, fnx, fny, run, fhx, fhy = _guard(
+        frx, fry, fnx, fny, run, fhx, fhy, fgx, fgy = _guard(
             obstacles.frame, frx, fry, fpx, fpy, c * ux + s * uy, -s * ux + c * uy,
             cfg.radius_m, cfg.stop_radius_m, cfg.behind_m, cfg.iterations,
         )  # fmt: skip
         rx, ry = c * frx - s * fry + cx, s * frx + c * fry + cy
         nx, ny = c * fnx - s * fny, s * fnx + c * fny
         hx, hy = c * fhx - s * fhy, s * fhx + c * fhy
+        gx, gy = c * fgx - s * fgy, s * fgx + c * fgy
         moved = nx != 0.0 or ny != 0.0
         if moved:
             pos = np.array([rx, ry, pos[2]])
             vel, acc = _without_toward(vel, -nx, -ny), _without_toward(acc, -nx, -ny)
+        if gx != 0.0 or gy != 0.0:
+            vel_g, acc_g = _without_toward(vel, gx, gy), _without_toward(acc, gx, gy)
+            moved = moved or vel_g is not vel or acc_g is not acc
+            vel, acc = vel_g, acc_g
         if stop > run:
             back = float((pos[0] - p[0]) * ux + (pos[1] - p[1]) * uy) - max(run, 0.0)
             if back > 0.0:

@@ -58,6 +58,23 @@ def test_a_setpoint_near_a_wall_is_pushed_to_the_radius_without_feed_forward_int
     assert out.yaw == sp.yaw and guard.engaged_ticks == 1
 
 
+def test_a_vehicle_within_the_radius_gets_no_feed_forward_toward_the_nearest_return() -> None:
+    # at rest 0.25 m from the wall x = 0.6 m, the setpoint 0.35 m from it: its position is
+    # kept, its feed-forward loses what points at the wall; pointing away, it passes whole
+    guard = ProximityGuard(GuardConfig(radius_m=0.3, brake_mps2=1.5))
+    wall = _returns(_wall(0.6))
+    sp = _setpoint((0.25, 0.5), v=(0.3, 0.3), a=(0.2, 0.1))
+    out = guard.apply(sp, _estimate((0.35, 0.0)), wall)
+    np.testing.assert_allclose(out.position, sp.position)
+    np.testing.assert_allclose(out.velocity, [0.0, 0.3, 0.0], atol=1e-12)
+    np.testing.assert_allclose(out.acceleration, [0.0, 0.1, 0.0], atol=1e-12)
+    assert guard.engaged_ticks == 1
+    away = _setpoint((0.25, 0.5), v=(-0.3, 0.3), a=(-0.2, 0.1))
+    assert guard.apply(away, _estimate((0.35, 0.0)), wall) is away
+    assert guard.apply(sp, _estimate((0.29, 0.0)), wall) is sp  # 0.31 m from the wall
+    assert guard.engaged_ticks == 1
+
+
 def test_a_vehicle_that_cannot_stop_before_the_first_return_ahead_is_braked() -> None:
     cfg = GuardConfig(radius_m=0.3, brake_mps2=1.5)
     guard = ProximityGuard(cfg)
