@@ -148,7 +148,7 @@ class ScanObstacles:
             self._scans.popleft()
         self.frame = np.vstack([p for _, p in self._scans])
         self._anchor = (fx, fy)
-        self._nearest = _nearest(self.frame, fx, fy)  # a rigid correction keeps it
+        self._nearest = _nearest(self.frame, fx, fy)[0]  # a rigid correction keeps it
 
     def move(self, before: np.ndarray, after: np.ndarray) -> None:
         """The filter's planar pose jumped from ``before`` to ``after`` (3,) (a fused pose
@@ -206,13 +206,18 @@ def _thin_and_place(pts, reach, spacing, tx, ty, yaw):  # noqa: ANN001, ANN202 (
 
 @kernel
 def _nearest(obs, qx, qy):  # noqa: ANN001, ANN202 (numba kernel)
-    """[m] the distance from ``(qx, qy)`` to the nearest of ``obs`` (m, 2) (inf for none)."""
-    best = math.inf
+    """(d [m], ux, uy): the distance from ``(qx, qy)`` to the nearest of ``obs`` (m, 2) and
+    the unit direction to it ((inf, 0, 0) for none; (0, 0, 0) on it)."""
+    best, bx, by = math.inf, 0.0, 0.0
     for i in range(obs.shape[0]):
-        d2 = (obs[i, 0] - qx) ** 2 + (obs[i, 1] - qy) ** 2
+        dx, dy = obs[i, 0] - qx, obs[i, 1] - qy
+        d2 = dx * dx + dy * dy
         if d2 < best:
-            best = d2
-    return math.sqrt(best)
+            best, bx, by = d2, dx, dy
+    d = math.sqrt(best)
+    if d < 1e-9 or math.isinf(d):
+        return d, 0.0, 0.0
+    return d, bx / d, by / d
 
 
 @kernel
@@ -247,16 +252,9 @@ def _guard(obs, rx, ry, px, py, ux, uy, radius, stop_radius, behind, iterations)
         rx, ry = rx + worst * wx, ry + worst * wy
         nx, ny = wx, wy
     run, hx, hy = _free_run(obs, px, py, ux, uy, stop_radius)
-    gx = gy = 0.0  # toward the nearest return within radius of (px, py)
-    best = r2
-    for i in range(obs.shape[0]):
-        dx, dy = obs[i, 0] - px, obs[i, 1] - py
-        d2 = dx * dx + dy * dy
-        if 1e-18 < d2 < best:
-            best, gx, gy = d2, dx, dy
-    if gx != 0.0 or gy != 0.0:
-        d = math.sqrt(best)
-        gx, gy = gx / d, gy / d
+    near, gx, gy = _nearest(obs, px, py)
+    if near >= radius:
+        gx = gy = 0.0
     return rx, ry, nx, ny, run, hx, hy, gx, gy
 
 
