@@ -197,9 +197,11 @@ class FrontierExplorer:
         explored last, with the goal's ``margin_m`` telling the planner (None: no second
         pass) [m].
     narrow_min_gain_m2
-        Both strategies: a second-pass goal must see at least this much unknown area (a
-        small room's worth): a flight along obstacles with the thinner margin is worth it for
-        a pocket, not for the specks ``min_gain_m2`` lets through [m^2].
+        Both strategies: a second-pass goal must see at least this much unknown area (the
+        strip behind a desk): a flight along obstacles with the thinner margin is worth it
+        for a pocket, not for the specks ``min_gain_m2`` lets through. At 4 m^2 the office's
+        3 m^2 strip behind the south desk was left in 7 of 16 runs (docs/planning.md,
+        "Session 31") [m^2].
     """
 
     robot_radius_m: float = 0.25  # [m]
@@ -220,7 +222,7 @@ class FrontierExplorer:
     n_viewpoints: int = 8  # [-]
     viewpoint_radius_m: float = 1.5  # [m]
     narrow_margin_m: float | None = None  # [m] second pass's margin (None: no second pass)
-    narrow_min_gain_m2: float = 4.0  # [m^2] a second-pass goal sees at least this much
+    narrow_min_gain_m2: float = 2.5  # [m^2] a second-pass goal sees at least this much
     blacklisted: list[np.ndarray] = field(default_factory=list)  # (2,) goals in W [m]
 
     def __post_init__(self) -> None:
