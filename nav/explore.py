@@ -200,8 +200,8 @@ class FrontierExplorer:
         Both strategies: a second-pass goal must see at least this much unknown area (the
         strip behind a desk): a flight along obstacles with the thinner margin is worth it
         for a pocket, not for the specks ``min_gain_m2`` lets through. At 4 m^2 the office's
-        3 m^2 strip behind the south desk was left in 7 of 16 runs (docs/planning.md,
-        "Session 31") [m^2].
+        3 m^2 strip behind the south desk was left unseen in 4 of 20 explores that 2.5 m^2
+        takes past 95 % coverage (docs/planning.md, "Session 31") [m^2].
     """
 
     robot_radius_m: float = 0.25  # [m]
