@@ -11,8 +11,10 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import math
+import platform
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +24,22 @@ from maps.io import write_map
 from sim.runner import RunRecord, Simulation
 from sim.telemetry import ReplayWriter
 from sim.trajectory import trajectory_error, write_tum
+
+# the distributions a flight's numbers depend on, to the last bit: a closed loop with a laser
+# amplifies a release's rounding differences, and the same code and seed flew a 385 s office
+# explore on one install and 301.5 s on an earlier one (docs/planning.md, "Session 31")
+SOFTWARE = ("quadnav", "numpy", "scipy", "numba", "ompl", "opencv-python-headless", "filterpy")
+
+
+def software_versions() -> dict[str, str | None]:
+    """The versions of Python and of :data:`SOFTWARE` installed (None: not installed)."""
+    versions: dict[str, str | None] = {"python": platform.python_version()}
+    for name in SOFTWARE:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
 
 
 def run_metrics(sim: Simulation, rec: RunRecord) -> dict[str, Any]:
@@ -87,6 +105,7 @@ def run_metrics(sim: Simulation, rec: RunRecord) -> dict[str, Any]:
     metrics["scans_unmatched"] = nav.scans_unmatched
     final = truth.position[-1]
     metrics["final_position_m"] = [round(float(v), 3) for v in final]
+    metrics["software"] = software_versions()
     return metrics
 
 

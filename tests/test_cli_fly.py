@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import platform
 
 import numpy as np
 import pytest
@@ -31,6 +32,9 @@ def test_short_flight_finishes_at_its_last_waypoint(short_flight):
     assert np.hypot(final[0] - 3.5, final[1] - 7.5) < 0.2
     assert m["ate_rmse_m"] < 0.05 and m["z_rmse_m"] < 0.05 and m["yaw_rmse_deg"] < 1.0
     assert m["ekf"]["pose"]["accepted"] > 50
+    # the install that flew it: a release's rounding moves every later decision
+    assert m["software"]["numpy"] == np.__version__
+    assert m["software"]["python"] == platform.python_version()
 
 
 def test_flight_writes_the_contract_files(short_flight):
