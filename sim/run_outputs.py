@@ -32,7 +32,9 @@ SOFTWARE = ("quadnav", "numpy", "scipy", "numba", "ompl", "opencv-python-headles
 
 
 def software_versions() -> dict[str, str | None]:
-    """The versions of Python and of :data:`SOFTWARE` installed (None: not installed)."""
+    """The versions of Python and of :data:`SOFTWARE` installed (None: not installed), as
+    the installed distributions say (an editable install of quadnav keeps the version it was
+    installed with until it is installed again)."""
     versions: dict[str, str | None] = {"python": platform.python_version()}
     for name in SOFTWARE:
         try:
