@@ -225,7 +225,8 @@ class WaypointTask:
             # the map, where the path is fitted to it: within the lookahead, and on to the
             # first waypoint clear of walls after one passed by
             fit = grid if run < self.lookahead_m or passed else None
-            if fit is not None and i < len(self._given) - 1 and self._too_near(fit, w):
+            near = fit is not None and self._too_near(fit, w)
+            if near and i < len(self._given) - 1:
                 passed.append(w)
                 continue
             start = len(path)  # a is row start - 1
@@ -240,7 +241,7 @@ class WaypointTask:
                 rows.append(len(path) - 1)
             else:
                 stops = [*passed, w]
-                if blocked or (fit is not None and self._too_near(fit, w)):
+                if blocked or near:
                     as_given.update(range(len(path), len(path) + len(stops)))
                 rows.extend(range(len(path), len(path) + len(stops)))
                 path.extend(stops)

@@ -301,7 +301,8 @@ class Reference:
         self.max_yaw_lag_rad = max(float(max_yaw_lag_rad), 0.0)  # [rad]
         self._pieces: list[_Line | _Arc | _Pivot] = []
         self._turns: list[_YawTurn] = []  # in time order, none overlapping
-        # per point, the index of the first piece after the line into it (_lay)
+        # per point, the index of the first piece after the line into it (_lay sets every
+        # point's but the first's, at each lay)
         self._arrival_pieces = [0] * len(self.points)
         self._build(start_yaw_rad)
         self._starts = [0.0]
@@ -398,7 +399,6 @@ class Reference:
         m = pts.shape[0]
         vmax, amax = self.max_speed_mps, self.max_accel_mps2
         at_arc: dict[int, int] = {}
-        self._arrival_pieces = [0] * m
         # junction speeds: forward/backward passes (entry at the current speed along the path)
         u0 = min(max(float(self.start_velocity @ dirs[0]), 0.0), vmax)
         v = self._junction_speeds(node_vmax, line_len, u0)
