@@ -33,13 +33,16 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from maps.errors import BadInputError
 from nav.angles import yaw_from_quaternion
 from nav.msgs import CompassReading, ImuSample, LaserScan, RangeReading
+
+if TYPE_CHECKING:
+    from nav.slam.offline import MotionPrior, SubmapSlam
 
 LASER_SCAN = "sensor_msgs/msg/LaserScan"
 IMU = "sensor_msgs/msg/Imu"
@@ -684,8 +687,9 @@ def run_bag_slam(
     - IMU (``use_imu`` and the IMU covers both stamps): translation from constant velocity,
       ``(dt_k / dt_{k-1}) * t(relative_pose(p_{k-2}, p_{k-1}))``, rotation from the gyro,
       ``dyaw = int_{t_{k-1}}^{t_k} omega_z dt`` (IMU frame taken as aligned with the scan
-      frame about z);
-    - otherwise the SLAM's own prior (constant velocity by default).
+      frame about z); where it does not, the SLAM's own prior (constant velocity);
+    - neither (laser only): none, and the tracked front end decides each scan's pose a few
+      scans late, as on a laser-only CARMEN log (``nav.slam.offline.slam_scans``).
 
     Parameters
     ----------
@@ -700,35 +704,36 @@ def run_bag_slam(
     -------
     :class:`nav.slam.offline.SlamResult`
     """
-    import time
-
-    from nav.slam.offline import SlamConfig, SubmapSlam, finish_slam
-    from nav.slam.posegraph import relative_pose
+    from nav.slam.offline import SlamConfig, beam_angles, odometry_prior, slam_scans
 
     cfg = config or SlamConfig()
-    t0 = time.perf_counter()
-    slam = SubmapSlam(cfg)
-    odom = log.odom_poses if use_odometry and log.has_odometry() else None
-    yaw = log.imu_yaw if use_imu and log.has_imu() else None
-    angle_cache: dict[tuple[int, float, float], np.ndarray] = {}
-    for k in range(len(log)):
-        r = log.ranges[k]
-        key = (r.shape[0], float(log.angle_min[k]), float(log.angle_increment[k]))
-        if key not in angle_cache:
-            angle_cache[key] = log.angles(k)
-        pts, kinds = scan_points_kinds(r, angle_cache[key], cfg.max_range_m, log.range_max[k])
-        delta = None
-        if k > 0 and odom is not None:
-            delta = relative_pose(odom[k - 1], odom[k])
-        elif k > 0 and yaw is not None and np.isfinite(yaw[k]) and np.isfinite(yaw[k - 1]):
-            dyaw = float(yaw[k] - yaw[k - 1])
-            trans = np.zeros(2)
-            if k > 1 and len(slam.local) >= 2:
-                dt_prev = float(log.stamps[k - 1] - log.stamps[k - 2])
-                scale = float(log.stamps[k] - log.stamps[k - 1]) / dt_prev if dt_prev > 0 else 1.0
-                trans = scale * relative_pose(slam.local[-2], slam.local[-1])[:2]
-            delta = np.array([trans[0], trans[1], dyaw])
-        slam.add_scan(float(log.stamps[k]), pts, kinds, delta)
-        if progress is not None:
-            progress.update(1)
-    return finish_slam(slam, t0)
+    angles = beam_angles(log)
+
+    def scan(k: int) -> tuple[np.ndarray, np.ndarray]:
+        return scan_points_kinds(log.ranges[k], angles(k), cfg.max_range_m, log.range_max[k])
+
+    motion = None
+    if use_odometry and log.has_odometry():
+        motion = odometry_prior(log.odom_poses)
+    elif use_imu and log.imu_yaw is not None and log.has_imu():
+        motion = _gyro_prior(log.stamps, log.imu_yaw)
+    return slam_scans(log.stamps, scan, cfg, motion, progress)
+
+
+def _gyro_prior(stamps: np.ndarray, yaw: np.ndarray) -> MotionPrior:
+    """The IMU's motion prior (:func:`run_bag_slam`) from the scan stamps (S,) [s] and the
+    integrated gyro yaw (S,) [rad] at them (nan where the IMU does not cover a stamp: then
+    the SLAM's own prior)."""
+    from nav.slam.posegraph import relative_pose
+
+    def motion(k: int, slam: SubmapSlam) -> np.ndarray | None:
+        if not (np.isfinite(yaw[k]) and np.isfinite(yaw[k - 1])):
+            return None
+        trans = np.zeros(2)
+        if k > 1 and len(slam.local) >= 2:
+            dt_prev = float(stamps[k - 1] - stamps[k - 2])
+            scale = float(stamps[k] - stamps[k - 1]) / dt_prev if dt_prev > 0 else 1.0
+            trans = scale * relative_pose(slam.local[-2], slam.local[-1])[:2]
+        return np.array([trans[0], trans[1], float(yaw[k] - yaw[k - 1])])
+
+    return motion

@@ -4,6 +4,7 @@ header-stamp ordering, duplicates, the IMU rotation prior, odometry, and the bad
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -15,7 +16,8 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from maps.errors import BadInputError
-from nav.slam.offline import SlamConfig, align_se2
+from nav.slam.carmen import CarmenLog
+from nav.slam.offline import SlamConfig, align_se2, run_slam
 from sim.rosbag_io import (
     BagReader,
     read_magnetic,
@@ -232,6 +234,31 @@ def test_box_is_mapped_where_it_is(tmp_path: Path, kind: str) -> None:
     ])  # fmt: skip
     d = np.min(np.linalg.norm(wall_pts[:, None, :] - w[None, :, :], axis=2), axis=1)
     assert np.all(d < 0.1)
+
+
+def test_a_laser_only_bag_takes_the_carmen_logs_way(tmp_path: Path) -> None:
+    """Without an IMU or odometry a bag's scans go through the laser-only front end of a CARMEN
+    log (poses decided late among tracked hypotheses): the same poses, to the bit, as the same
+    scans given to run_slam, and not those of the single front end."""
+    stamps, poses = trajectory(30)
+    b = BagBuilder(tmp_path / "laser", "mcap")
+    for k, p in enumerate(poses):
+        b.scan("/scan", stamps[k], sensor_ranges(p), stamps[k])
+    b.close()
+    log = read_scan_log(tmp_path / "laser")
+    assert not log.has_imu() and not log.has_odometry()
+    cfg = SlamConfig(max_range_m=RANGE_MAX, min_range_m=RANGE_MIN)
+    carmen = CarmenLog(
+        path="same scans", stamps=log.stamps, ranges=log.ranges, poses=poses,
+        odom_poses=np.zeros((len(log), 3)), odom=np.zeros((0, 4)), angle_min=log.angle_min,
+        angle_increment=log.angle_increment, range_max=log.range_max, kind="ROBOTLASER1",
+    )  # fmt: skip
+    bag = run_bag_slam(log, cfg)
+    assert np.array_equal(bag.poses, run_slam(carmen, cfg).poses)
+    single = run_bag_slam(log, dataclasses.replace(cfg, front_end_tracks=1))
+    assert not np.array_equal(bag.poses, single.poses)
+    rot, t = align_se2(bag.poses[:, :2], poses[:, :2])
+    assert np.sqrt(np.mean(np.sum((bag.poses[:, :2] @ rot.T + t - poses[:, :2]) ** 2, 1))) < 0.02
 
 
 def test_imu_rotation_prior_keeps_track_of_fast_turns(tmp_path: Path) -> None:

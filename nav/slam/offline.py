@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -104,7 +105,7 @@ class SlamConfig:
     # out) has its cell corners on this lattice. In flight, the input floorplan's origin: the
     # map then compares with it cell for cell (docs/slam.md, "Session 16")
     map_lattice_xy: tuple[float, float] = (0.0, 0.0)
-    # laser-only runs (``run_slam`` without odometry) decide each scan's pose late, from a
+    # laser-only runs (``slam_scans`` without a motion prior) decide each scan's pose late, from a
     # beam of this many front-end hypotheses (nav/slam/tracks.py; 1: ``SubmapSlam.add_scan``
     # alone). Measured on Intel (910 scans, 0.55 m / 0.31 rad per scan, 180-deg scanner): 3
     # tracks 32 wrong steps of 909 and ATE 1.21 m, 1 track 41 and 2.00 m, the single front
@@ -597,48 +598,109 @@ def _odom_at(odom: np.ndarray, stamps: np.ndarray) -> np.ndarray:
     return od[idx, 1:]
 
 
+# scan k's motion prior (3,) [m, m, rad] in scan k-1's frame from the log and the SLAM so far
+# (its ``local`` poses), or None for the SLAM's own prior (constant velocity)
+MotionPrior = Callable[[int, "SubmapSlam"], "np.ndarray | None"]
+
+
+def beam_angles(log: Any) -> Callable[[int], np.ndarray]:
+    """Scan k's (n,) beam angles [rad] of a log with per-scan ``ranges``, ``angle_min``,
+    ``angle_increment`` and ``angles(k)`` (:class:`CarmenLog`, a bag's scan log), computed
+    once per beam layout."""
+    cache: dict[tuple[int, float, float], np.ndarray] = {}
+
+    def angles(k: int) -> np.ndarray:
+        key = (len(log.ranges[k]), float(log.angle_min[k]), float(log.angle_increment[k]))
+        if key not in cache:
+            cache[key] = log.angles(k)
+        return cache[key]
+
+    return angles
+
+
+def slam_scans(
+    stamps: np.ndarray,
+    scan: Callable[[int], tuple[np.ndarray, np.ndarray]],
+    config: SlamConfig,
+    motion: MotionPrior | None = None,
+    progress: Any = None,
+) -> SlamResult:
+    """Offline SLAM over a log's scans, the one loop of every log format (:func:`run_slam`,
+    ``sim.rosbag_io.run_bag_slam``); the output frame is the first scan's pose.
+
+    Parameters
+    ----------
+    stamps
+        (S,) scan stamps [s].
+    scan
+        Scan k's points (n, 2) [m, scan frame, beam order] and beam kinds (n,) int8.
+    motion
+        Scan k's motion prior (from scan 1 on), or None for none at all: a laser-only log,
+        whose poses the tracked front end decides late (``config.front_end_tracks`` > 1,
+        nav/slam/tracks.py).
+    progress
+        Optional tqdm-like object with ``update(n)``.
+    """
+    t0 = time.perf_counter()
+    tracked = None
+    if motion is None and config.front_end_tracks > 1:
+        from nav.slam.tracks import TrackedFrontEnd
+
+        tracked = TrackedFrontEnd(config)
+    slam = tracked.slam if tracked is not None else SubmapSlam(config)
+    for k in range(len(stamps)):
+        pts, kinds = scan(k)
+        if tracked is not None:
+            tracked.add_scan(float(stamps[k]), pts, kinds)
+        else:
+            delta = motion(k, slam) if motion is not None and k > 0 else None
+            slam.add_scan(float(stamps[k]), pts, kinds, delta)
+        if progress is not None:
+            progress.update(1)
+    if tracked is not None:
+        tracked.flush()
+    return finish_slam(slam, t0)
+
+
 def run_slam(
     log: CarmenLog,
     config: SlamConfig | None = None,
     use_odometry: bool = False,
     progress: Any = None,
 ) -> SlamResult:
-    """Offline SLAM on a CARMEN log; the output frame is the first scan's pose.
+    """Offline SLAM on a CARMEN log (:func:`slam_scans`); the output frame is the first
+    scan's pose.
 
     Parameters
     ----------
     use_odometry
-        Use ODOM increments as the motion prior (for logs with real odometry).
+        Use ODOM increments as the motion prior (for logs with real odometry); otherwise
+        laser only.
     progress
         Optional tqdm-like object with ``update(n)``.
     """
     cfg = config or SlamConfig()
-    t0 = time.perf_counter()
-    odom = _odom_at(log.odom, log.stamps) if use_odometry and log.has_odometry() else None
-    tracked = None
-    if odom is None and cfg.front_end_tracks > 1:
-        from nav.slam.tracks import TrackedFrontEnd
+    angles = beam_angles(log)
 
-        tracked = TrackedFrontEnd(cfg)
-    slam = tracked.slam if tracked is not None else SubmapSlam(cfg)
-    angle_cache: dict[tuple[int, float, float], np.ndarray] = {}
-    for k in range(len(log)):
-        r = log.ranges[k]
-        key = (r.size, float(log.angle_min[k]), float(log.angle_increment[k]))
-        if key not in angle_cache:
-            angle_cache[key] = log.angles(k)
+    def scan(k: int) -> tuple[np.ndarray, np.ndarray]:
         top = min(cfg.max_range_m, float(log.range_max[k]))
-        pts, kinds = scan_points(r, angle_cache[key], cfg.min_range_m, top)
-        delta = relative_pose(odom[k - 1], odom[k]) if odom is not None and k > 0 else None
-        if tracked is not None:
-            tracked.add_scan(float(log.stamps[k]), pts, kinds)
-        else:
-            slam.add_scan(float(log.stamps[k]), pts, kinds, delta)
-        if progress is not None:
-            progress.update(1)
-    if tracked is not None:
-        tracked.flush()
-    return finish_slam(slam, t0)
+        return scan_points(log.ranges[k], angles(k), cfg.min_range_m, top)
+
+    motion = None
+    if use_odometry and log.has_odometry():
+        odom = _odom_at(log.odom, log.stamps)
+        motion = odometry_prior(odom)
+    return slam_scans(log.stamps, scan, cfg, motion, progress)
+
+
+def odometry_prior(poses: np.ndarray) -> MotionPrior:
+    """The motion prior of (S, 3) odometry poses [m, m, rad] at the scan stamps: the
+    increment ``relative_pose(p_{k-1}, p_k)``."""
+
+    def motion(k: int, _slam: SubmapSlam) -> np.ndarray:
+        return relative_pose(poses[k - 1], poses[k])
+
+    return motion
 
 
 def finish_slam(slam: SubmapSlam, t0: float) -> SlamResult:
