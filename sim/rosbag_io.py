@@ -675,7 +675,7 @@ def run_bag_slam(
     log: BagScanLog,
     config: Any = None,
     use_odometry: bool = False,
-    use_imu: bool = True,
+    use_imu: bool = False,
     progress: Any = None,
 ) -> Any:
     """Offline submap SLAM on a bag's scans; the output frame is the first scan's pose.

@@ -5,6 +5,7 @@ header-stamp ordering, duplicates, the IMU rotation prior, odometry, and the bad
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from maps.errors import BadInputError
 from nav.slam.carmen import CarmenLog
 from nav.slam.offline import SlamConfig, align_se2, run_slam
+from sim.cli import main
 from sim.rosbag_io import (
     BagReader,
     read_magnetic,
@@ -213,7 +215,7 @@ def test_box_is_mapped_where_it_is(tmp_path: Path, kind: str) -> None:
     assert log.has_imu() and log.imu_topic == "/imu"
     # the integrated gyro yaw recovers the true yaw increments (trapezoid error ~1e-6 rad)
     assert np.allclose(np.diff(log.imu_yaw), np.diff(poses[:, 2]), atol=1e-5)
-    res = run_bag_slam(log, SlamConfig(max_range_m=RANGE_MAX))
+    res = run_bag_slam(log, SlamConfig(max_range_m=RANGE_MAX), use_imu=True)
     rot, t = align_se2(res.poses[:, :2], poses[:, :2])
     err = np.linalg.norm(res.poses[:, :2] @ rot.T + t - poses[:, :2], axis=1)
     assert np.sqrt(np.mean(err**2)) < 0.03
@@ -387,6 +389,51 @@ def test_ambiguous_topics_list_the_candidates(tmp_path: Path) -> None:
     msg = _one_line_error(tmp_path / "two", "2 LaserScan topics (/front/scan, /rear/scan)")
     assert "--scan-topic" in msg
     assert len(read_scan_log(tmp_path / "two", scan_topic="/rear/scan")) == 3
+
+
+def test_the_slam_command_names_the_topic_and_takes_the_imu_when_asked(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``quadnav slam`` on a bag with two LaserScan topics: the one-line error names
+    --scan-topic, which picks one; laser only by default, the gyro with --imu (or
+    --imu-topic); a bag's flags on a CARMEN log, or --imu on a bag without an IMU, exit 2."""
+    n = 12
+    stamps, poses = trajectory(n)
+    b = BagBuilder(tmp_path / "two", "mcap")
+    for k in range(n):
+        b.scan("/front/scan", stamps[k], sensor_ranges(poses[k]), stamps[k])
+        b.scan("/rear/scan", stamps[k], sensor_ranges(poses[k]), stamps[k])
+    b.close()
+    bag, out = str(tmp_path / "two"), tmp_path / "out"
+    assert main(["slam", bag, "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "--scan-topic" in err and len(err.strip().splitlines()) == 1 and not out.exists()
+    assert main(["slam", bag, "--out", str(out), "--no-progress", "--imu",
+                 "--scan-topic", "/rear/scan"]) == 2  # fmt: skip
+    assert "--imu" in capsys.readouterr().err and not out.exists()
+    assert main(["slam", bag, "--out", str(out), "--scan-topic", "/rear/scan",
+                 "--no-progress"]) == 0  # fmt: skip
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["scans"] == n and metrics["imu"] is False
+
+    b = BagBuilder(tmp_path / "gyro", "mcap")
+    for k in range(n):
+        b.scan("/scan", stamps[k], sensor_ranges(poses[k]), stamps[k])
+    for t in T0 + 0.01 * np.arange(10 * n - 9):
+        b.imu(t, float(yaw_rate_of(t)))
+    b.close()
+    for flags in (["--imu"], ["--imu-topic", "/imu"]):
+        out = tmp_path / f"gyro{len(flags)}"
+        assert main(["slam", str(tmp_path / "gyro"), "--out", str(out), "--no-progress",
+                     *flags]) == 0  # fmt: skip
+        assert json.loads((out / "metrics.json").read_text())["imu"] is True
+    carmen = tmp_path / "room.log"
+    carmen.write_text("".join(f"FLASER 3 1 1 1 0 0 0 0 0 0 {k} host {k}\n" for k in range(3)))
+    for flags in (["--imu"], ["--scan-topic", "/scan"], ["--odom-topic", "/odom"]):
+        assert main(["slam", str(carmen), "--out", str(tmp_path / "c"), *flags]) == 2
+        assert "only for a ROS bag" in capsys.readouterr().err
+    assert main(["slam", bag, "--out", str(tmp_path / "o"), "--odom-topic", "/odom"]) == 2
+    assert "--odometry" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("damage", ["garbage.bag", "truncated.bag", "truncated_mcap", "no_meta"])

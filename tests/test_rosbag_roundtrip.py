@@ -77,7 +77,7 @@ def test_bag_maps_like_the_run(recorded_run) -> None:
     assert len(log) == rec.counts["/scan"] and log.has_imu() and log.has_reference()
     assert log.scan_topic == "/scan" and log.imu_topic == "/imu"
     assert log.n_out_of_order == 0 and log.n_duplicates == 0
-    res = run_bag_slam(log, SlamConfig(max_range_m=5.6))
+    res = run_bag_slam(log, SlamConfig(max_range_m=5.6), use_imu=True)
     # the offline trajectory against the truth the bag carries (map -> base_link_truth)
     rot, t = align_se2(res.poses[:, :2], log.poses[:, :2])
     err = np.linalg.norm(res.poses[:, :2] @ rot.T + t - log.poses[:, :2], axis=1)

@@ -38,8 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Offline submap SLAM on a CARMEN log (FLASER, ROBOTLASER1 or RAWLASER1 scans, "
             "each with its own beam angles and maximum range) or a ROS bag (rosbag1 file, "
-            "rosbag2 folder); laser only by default (a bag's IMU, when it has one, gives the "
-            "rotation prior)."
+            "rosbag2 folder); laser only by default, a bag's IMU or a log's odometry when "
+            "asked (--imu, --odometry)."
         ),
     )
     p.add_argument(
@@ -50,6 +50,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--odometry",
         action="store_true",
         help="use ODOM messages as the motion prior (for logs with real odometry)",
+    )
+    p.add_argument(
+        "--imu",
+        action="store_true",
+        help="(bag) use its IMU's integrated gyro as the rotation prior between scans (the IMU "
+        "frame taken as aligned with the scan frame about z)",
+    )
+    p.add_argument("--scan-topic", help="(bag) the LaserScan topic, when it has several")
+    p.add_argument("--imu-topic", help="(bag) the Imu topic, when it has several (implies --imu)")
+    p.add_argument(
+        "--odom-topic", help="(bag) the Odometry topic, when it has several (with --odometry)"
     )
     p.add_argument(
         "--max-range", type=float, default=None, help="[m] returns beyond are free space only"
@@ -130,6 +141,18 @@ def _report(path: Path, result: SlamResult, ref: np.ndarray | None, title: str) 
     plt.close(fig)
 
 
+def _check_bag_flags(args: argparse.Namespace, bag: bool) -> None:
+    """BadInputError for a bag's flag on a CARMEN log, or ``--odom-topic`` without
+    ``--odometry``."""
+    bag_flags = {"--imu": args.imu, "--scan-topic": args.scan_topic,
+                 "--imu-topic": args.imu_topic, "--odom-topic": args.odom_topic}  # fmt: skip
+    for flag, given in bag_flags.items():
+        if given and not bag:
+            raise BadInputError(flag, f"only for a ROS bag; {args.log} is a CARMEN log")
+    if args.odom_topic is not None and not args.odometry:
+        raise BadInputError("--odom-topic", "names the odometry for --odometry, which is not given")
+
+
 MIN_RETURNS = 10  # [-] a scan with fewer returns in range has nothing to match
 
 
@@ -189,12 +212,22 @@ def run(args: argparse.Namespace) -> int:
     from sim.rosbag_io import BagScanLog, is_bag, read_scan_log, run_bag_slam
 
     bag = is_bag(args.log)
+    use_imu = args.imu or args.imu_topic is not None
+    _check_bag_flags(args, bag)
     log: BagScanLog | CarmenLog
-    log = read_scan_log(args.log, use_odometry=args.odometry) if bag else read_carmen(args.log)
+    if bag:
+        log = read_scan_log(
+            args.log, scan_topic=args.scan_topic, imu_topic=args.imu_topic,
+            odom_topic=args.odom_topic, use_odometry=args.odometry, use_imu=use_imu,
+        )  # fmt: skip
+    else:
+        log = read_carmen(args.log)
     if args.odometry and not log.has_odometry():
         raise BadInputError(
             args.log, "--odometry: the log has no odometry motion (all zero, or no time stamps)"
         )
+    if use_imu and not (isinstance(log, BagScanLog) and log.has_imu()):
+        raise BadInputError(args.log, "--imu: the bag has no Imu topic covering two scans")
     if isinstance(log, CarmenLog):
         _check_matchable(log, cfg, args.log)
     stamps_back = _stamps_back(log.stamps, args.log)
@@ -207,7 +240,9 @@ def run(args: argparse.Namespace) -> int:
         if isinstance(log, CarmenLog):
             result = run_slam(log, cfg, use_odometry=args.odometry, progress=progress)
         else:
-            result = run_bag_slam(log, cfg, use_odometry=args.odometry, progress=progress)
+            result = run_bag_slam(
+                log, cfg, use_odometry=args.odometry, use_imu=use_imu, progress=progress
+            )
     finally:
         if progress is not None:
             progress.close()
@@ -218,6 +253,7 @@ def run(args: argparse.Namespace) -> int:
         "wall_time_s": round(result.wall_time_s, 3),
         "scans_per_s": round(n / max(result.wall_time_s, 1e-9), 2),
         "odometry": bool(args.odometry),
+        "imu": use_imu,
         "max_range_m": cfg.max_range_m,
         "resolution_m": cfg.resolution_m,
         "submaps": result.n_submaps,
