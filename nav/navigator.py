@@ -353,9 +353,11 @@ class SlamLocalizer:
 
     def finish(self) -> None:
         """Landed: optimize the pose graph with every loop closure found (they are applied
-        in batches during the flight) and rebuild the whole map from the optimized poses, as
-        the map of record (what the run writes out)."""
+        in batches during the flight), its front-end edges loosened along what their scans
+        did not see (``SubmapSlam.loosen_unseen``), and rebuild the whole map from the
+        optimized poses, as the map of record (what the run writes out)."""
         if self.slam.node_ids:
+            self.slam.loosen_unseen()
             self.slam.optimize()
             self._rebuild_map(whole=True)
 

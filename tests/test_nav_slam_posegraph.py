@@ -128,6 +128,55 @@ def test_loop_closures_are_applied_in_batches_while_mapping() -> None:
     assert slam.n_loops // (every + 1) <= slam.n_optimizations <= slam.n_loops // every
 
 
+def _corridor_run(unseen_step_rel: float) -> tuple[np.ndarray, np.ndarray, SubmapSlam]:
+    """A 24 m x 2.4 m corridor with boxes on its walls near both ends only, flown along its
+    axis in 0.2 m steps with a 4 m, 360-beam laser and odometry 5 % long: the scans between
+    the ends see nothing along the axis, so the front end drifts there with the odometry.
+    Then a fix of the far end (the last node's true pose relative to the first, as a loop
+    closure would give) and the final optimization. Returns the true poses (S, 3), the x
+    errors (S,) [m] after it, and the SLAM."""
+    res = 0.05
+    occ = np.zeros((int(2.4 / res) + 2, int(24.0 / res) + 2), bool)
+    occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
+    for x0 in (1.5, 3.0, 21.0, 22.5):
+        c = int(x0 / res)
+        occ[1:6, c : c + 4] = occ[-6:-1, c + 10 : c + 14] = True
+    angles = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+    xs = np.arange(1.0, 23.01, 0.2)
+    truth = np.column_stack([xs, np.full_like(xs, 1.2), np.zeros_like(xs)])
+    rng = np.random.default_rng(0)
+    cfg = SlamConfig(max_range_m=4.0, match_max_range_m=4.0, unseen_step_rel=unseen_step_rel)
+    slam = SubmapSlam(cfg, truth[0])
+    for k, p in enumerate(truth):
+        r = raycast_occupied(occ, res, (-res, -res), p, angles, 4.0)
+        r = np.where(np.isfinite(r), r + rng.normal(0, 0.005, r.shape), np.nan)
+        pts, kinds = scan_points(r, angles, cfg.min_range_m, cfg.max_range_m)
+        odom = None if k == 0 else relative_pose(truth[k - 1], p) * np.array([1.05, 1.0, 1.0])
+        slam.add_scan(0.1 * k, pts, kinds, odom)
+    first, last = slam.node_ids[0], slam.node_ids[-1]
+    fix = relative_pose(truth[slam.node_scan[0]], truth[slam.node_scan[-1]])
+    slam.graph.add_edge(first, last, fix, sigma=cfg.loop_sigma)
+    slam.loosen_unseen()
+    slam.optimize(max_nfev=100)
+    return truth, np.abs(slam.poses()[:, 0] - truth[:, 0]), slam
+
+
+def test_the_final_optimization_moves_the_drift_where_the_scans_saw_nothing() -> None:
+    """Loosened along the corridor where the matches followed the odometry, the front-end
+    edges let the far end's fix take out the 0.6 m drift and put the correction in the
+    corridor's blind middle; stiff (off), the robust loss outvotes the fix."""
+    truth, err, slam = _corridor_run(1.0)
+    unseen = np.diff(np.array(slam.unseen_sum), axis=0)  # (S - 1, 2, 2) per step
+    blind = np.flatnonzero(unseen[:, 0, 0] > 0) + 1  # scans whose match left x alone
+    assert 40 <= len(blind) <= 80
+    assert unseen[:, 1, 1].max() < 1e-3 * unseen[:, 0, 0].max()  # across it: seen
+    assert np.all((truth[blind, 0] > 3.5) & (truth[blind, 0] < 20.5))  # between the boxes
+    ends = np.r_[0:15, len(truth) - 15 : len(truth)]
+    assert err[ends].max() < 0.05
+    _, stiff, _ = _corridor_run(0.0)
+    assert stiff[ends].max() > 0.4  # the drift (5 % of ~12 m) stays
+
+
 def test_a_loop_match_far_from_the_graph_must_score_high() -> None:
     from nav.slam.matcher import ScanMatch
     from nav.slam.offline import SlamConfig, loop_verdict

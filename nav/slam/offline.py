@@ -64,6 +64,14 @@ class SlamConfig:
     node_min_distance_m: float = 0.3  # [m] motion that makes a scan a pose-graph node ...
     node_min_angle_rad: float = 0.1  # [rad] ... or this rotation
     local_sigma: tuple[float, float, float] = (0.02, 0.02, 0.005)  # [m, m, rad] front-end edges
+    # [-] the final optimization (:meth:`SubmapSlam.loosen_unseen`) adds to each front-end
+    # edge's position variance, along the directions its scans' matches left to the motion
+    # prior (an aisle), this fraction of each such step, squared; 0: off. Warehouse SLAM
+    # loops, seeds 0-9, each flight finished both ways: SLAM trajectory 18.0 -> 15.9 cm,
+    # map precision / recall 0.805 / 0.868 -> 0.870 / 0.918; whole warehouse explores,
+    # seeds 0-3, 18.8 -> 13.7 cm, no run worse than off (1.0: about the same means, three
+    # runs worse than off); office runs unchanged (docs/slam.md, "Session 32")
+    unseen_step_rel: float = 0.3
     loop_sigma: tuple[float, float, float] = (0.05, 0.05, 0.01)  # [m, m, rad] loop edges
     loop_every_nodes: int = 3  # [-] search loops for every k-th node
     loop_max_distance_m: float = 6.0  # [m] submap centres this close to a node are searched
@@ -141,6 +149,7 @@ class _Submap:
     dirty: bool = True
     center: np.ndarray | None = None  # (2,) centre of the observed area, local frame [m]
     first_scan: int = 0  # index of the first scan inserted
+    anchor_scan: int = 0  # index of the scan whose local pose is the anchor
 
     def target(self, refresh_every: int = 1) -> DistanceMap:
         if self.dmap is None or (self.dirty and self.n_scans % refresh_every == 0):
@@ -208,6 +217,10 @@ class SubmapSlam:
         self.node_ids: list[int] = []  # graph index of each trajectory node
         self.scans: list[tuple[np.ndarray, np.ndarray]] = []  # (points, kinds) for the rebuild
         self.path_m: list[float] = []  # front-end path length at each scan [m]
+        # (2, 2) per scan: the summed squared steps [m^2], local frame, along the position
+        # directions the matches so far left to the motion prior (``loosen_unseen``)
+        self.unseen_sum: list[np.ndarray] = []
+        self.local_edges: list[tuple[int, int, int]] = []  # (edge, scan from, scan to)
         self.n_loops = 0
         self.n_loops_since_opt = 0
         self.n_headings_since_opt = 0
@@ -229,7 +242,8 @@ class SubmapSlam:
             self.config.mapper, (anchor_local[0] - r, anchor_local[1] - r), (2 * r, 2 * r)
         )
         node = self.graph.add_node(compose(self.global_from_local, anchor_local))
-        sm = _Submap(mapper, anchor_local.copy(), node, first_scan=len(self.local))
+        k = len(self.local)
+        sm = _Submap(mapper, anchor_local.copy(), node, first_scan=k, anchor_scan=max(k - 1, 0))
         self.submaps.append(sm)
         self._submap_by_id[id(sm)] = sm
         return sm
@@ -302,6 +316,7 @@ class SubmapSlam:
         cfg = self.config
         kinds = np.asarray(kinds)
         self.last_match = None
+        matched = pose is None and bool(self.submaps)  # the pose comes from a match here
         if pose is not None:
             pose = np.asarray(pose, dtype=float).reshape(3).copy()
         elif not self.submaps:
@@ -313,6 +328,8 @@ class SubmapSlam:
         k = len(self.local)
         step = 0.0 if not self.local else float(np.hypot(*(pose[:2] - self.local[-1][:2])))
         self.path_m.append(step + (self.path_m[-1] if self.path_m else 0.0))
+        unseen = self._unseen(pose) if matched else np.zeros((2, 2))
+        self.unseen_sum.append(unseen + (self.unseen_sum[-1] if self.unseen_sum else 0.0))
         self.local.append(pose)
         self.stamps.append(stamp)
         self.scans.append((points_xy, kinds))
@@ -392,13 +409,9 @@ class SubmapSlam:
             self.n_headings_since_opt += 1
         if self.node_ids:
             prev_local = self.local[self.node_scan[-1]]
-            self.graph.add_edge(
-                self.node_ids[-1], nid, relative_pose(prev_local, pose), sigma=cfg.local_sigma
-            )
+            self._local_edge(self.node_ids[-1], nid, prev_local, pose, self.node_scan[-1], k)
         for sm in active:
-            self.graph.add_edge(
-                sm.node, nid, relative_pose(sm.anchor_local, pose), sigma=cfg.local_sigma
-            )
+            self._local_edge(sm.node, nid, sm.anchor_local, pose, sm.anchor_scan, k)
         self.node_scan.append(k)
         self.node_ids.append(nid)
         if len(self.node_ids) % cfg.loop_every_nodes == 0:
@@ -407,6 +420,48 @@ class SubmapSlam:
             0 < cfg.optimize_every_headings <= self.n_headings_since_opt
         ):
             self.optimize()
+
+    def _local_edge(
+        self, i: int, j: int, pose_i: np.ndarray, pose_j: np.ndarray, scan_i: int, scan_j: int
+    ) -> None:
+        """A front-end edge from node ``i`` to node ``j`` at local poses (3,) of scans
+        ``scan_i`` and ``scan_j``, with ``local_sigma``."""
+        self.local_edges.append((len(self.graph.edges), scan_i, scan_j))
+        self.graph.add_edge(i, j, relative_pose(pose_i, pose_j), sigma=self.config.local_sigma)
+
+    def _unseen(self, pose: np.ndarray) -> np.ndarray:
+        """(2, 2) squared step [m^2] from the last scan to the matched ``pose`` (3,), local
+        frame, along the position directions the match left to the motion prior: those of
+        the reported std above 1 m (the matcher's degenerate directions), every direction
+        when the match failed (the prior is the pose)."""
+        d = pose[:2] - self.local[-1][:2]
+        step2 = float(d @ d)
+        m = self.last_match
+        if m is None:
+            return step2 * np.eye(2)
+        vals, vecs = np.linalg.eigh(m.covariance[:2, :2])
+        loose = vecs[:, vals > 1.0]
+        return step2 * (loose @ loose.T)
+
+    def loosen_unseen(self) -> None:
+        """Give each front-end edge the drift its scans' motion prior may have had along the
+        directions their matches did not see (``unseen_step_rel`` of each such step, summed
+        in variance), before a final optimization. In flight those edges keep ``local_sigma``
+        (a loose edge lets each optimization move the front end, and the filter with it);
+        after the flight only the map and the trajectory of record move."""
+        rel = self.config.unseen_step_rel
+        if rel <= 0.0:
+            return
+        base = np.diag(np.square(np.asarray(self.config.local_sigma, dtype=float)))
+        for e, a, b in self.local_edges:
+            c, s = math.cos(self.local[a][2]), math.sin(self.local[a][2])
+            rot = np.array([[c, -s], [s, c]])  # the local frame from scan a's frame
+            cov = base.copy()
+            cov[:2, :2] += rel**2 * (rot.T @ (self.unseen_sum[b] - self.unseen_sum[a]) @ rot)
+            edge = self.graph.edges[e]
+            self.graph.edges[e] = dataclasses.replace(
+                edge, sqrt_info=np.linalg.cholesky(np.linalg.inv(cov)).T
+            )
 
     def _search_loops(self, k: int, nid: int, pose: np.ndarray, active: list[_Submap]) -> None:
         cfg = self.config
@@ -706,6 +761,7 @@ def odometry_prior(poses: np.ndarray) -> MotionPrior:
 def finish_slam(slam: SubmapSlam, t0: float) -> SlamResult:
     """The final optimization, the poses and the map rebuilt from them, of an offline run
     started at ``t0`` (``time.perf_counter()``)."""
+    slam.loosen_unseen()
     slam.optimize(max_nfev=100)
     poses = slam.poses()
     mapper = slam.build_map(poses)
