@@ -149,7 +149,13 @@ class _Submap:
     dirty: bool = True
     center: np.ndarray | None = None  # (2,) centre of the observed area, local frame [m]
     first_scan: int = 0  # index of the first scan inserted
-    anchor_scan: int = 0  # index of the scan whose local pose is the anchor
+
+    @property
+    def anchor_scan(self) -> int:
+        """Index of the scan whose local pose is the anchor: the one before the first
+        inserted (a submap starts after the scan that filled the one before it), or the
+        first scan of all."""
+        return max(self.first_scan - 1, 0)
 
     def target(self, refresh_every: int = 1) -> DistanceMap:
         if self.dmap is None or (self.dirty and self.n_scans % refresh_every == 0):
@@ -242,8 +248,7 @@ class SubmapSlam:
             self.config.mapper, (anchor_local[0] - r, anchor_local[1] - r), (2 * r, 2 * r)
         )
         node = self.graph.add_node(compose(self.global_from_local, anchor_local))
-        k = len(self.local)
-        sm = _Submap(mapper, anchor_local.copy(), node, first_scan=k, anchor_scan=max(k - 1, 0))
+        sm = _Submap(mapper, anchor_local.copy(), node, first_scan=len(self.local))
         self.submaps.append(sm)
         self._submap_by_id[id(sm)] = sm
         return sm
