@@ -69,8 +69,9 @@ class SlamConfig:
     # prior (an aisle), this fraction of each such step, squared; 0: off. Warehouse SLAM
     # loops, seeds 0-9, each flight finished both ways: SLAM trajectory 18.0 -> 15.9 cm,
     # map precision / recall 0.805 / 0.868 -> 0.870 / 0.918; whole warehouse explores,
-    # seeds 0-7, 18.8 -> 13.9 cm; no run worse than off (1.0: 15.8 cm, three explores worse
-    # than off); office runs unchanged (docs/slam.md, "Session 32")
+    # seeds 0-7, 18.8 -> 13.9 cm, none of those 18 runs worse than off (1.0: 15.8 cm, three
+    # worse); 120 s warehouse explores (quadnav eval, 10 seeds): mean 16.3 -> 13.9 cm, 4
+    # worse by 0.4-2.2 cm; office runs unchanged (docs/slam.md, "Session 32")
     unseen_step_rel: float = 0.3
     loop_sigma: tuple[float, float, float] = (0.05, 0.05, 0.01)  # [m, m, rad] loop edges
     loop_every_nodes: int = 3  # [-] search loops for every k-th node
