@@ -57,6 +57,14 @@ DEFAULT_OCCUPIED_THRESH = 0.65  # map_saver default
 DEFAULT_FREE_THRESH = 0.196  # map_saver (ROS 1) default; 205 reads back as unknown
 
 _MAX_YAML_BYTES = 1 << 20  # a map YAML is a few hundred bytes; refuse anything huge [B]
+_MAX_IMAGE_BYTES = 1 << 30  # [B] a map image file; /dev/zero as the image read until the
+# memory ran out
+_MAX_IMAGE_CELLS = 100_000_000  # [-] 10 000 x 10 000 cells (500 m square at 5 cm); each cell
+# takes tens of bytes in the planner's and the scorer's fields
+# [m/cell] resolutions a map may have (1e-300 and 1e300 passed, and broke the plots); and the
+# farthest origin [m] (1e308 passed `map check` and broke `map show`)
+_MIN_RESOLUTION_M, _MAX_RESOLUTION_M = 1e-3, 100.0
+_MAX_ORIGIN_M = 1e7
 
 
 @dataclass
@@ -132,8 +140,10 @@ def read_map(path: str | os.PathLike) -> MapFile:
         image_path = yaml_path.parent / image_path
 
     resolution = _number(doc, "resolution", src)
-    if not resolution > 0:
-        raise BadInputError(src, f"must be > 0 [m/cell], got {resolution}", "resolution")
+    if not _MIN_RESOLUTION_M <= resolution <= _MAX_RESOLUTION_M:
+        lo, hi = _MIN_RESOLUTION_M, _MAX_RESOLUTION_M
+        raise BadInputError(src, f"must lie in [{lo:g}, {hi:g}] m/cell, got {resolution:g}",
+                            "resolution")  # fmt: skip
     origin = _origin(doc, src)
     occupied_thresh = _number(doc, "occupied_thresh", src)
     free_thresh = _number(doc, "free_thresh", src)
@@ -356,7 +366,7 @@ def _load_yaml_mapping(path: Path) -> dict[str, Any]:
     return doc
 
 
-def _to_float(value: Any) -> float | None:
+def yaml_float(value: Any) -> float | None:
     """A finite float from a YAML number (or numeric string, as yaml-cpp accepts), else None."""
     if isinstance(value, bool):
         return None
@@ -375,7 +385,7 @@ def _to_float(value: Any) -> float | None:
 def _number(doc: dict[str, Any], key: str, src: str) -> float:
     if key not in doc:
         raise BadInputError(src, "missing key", key)
-    out = _to_float(doc[key])
+    out = yaml_float(doc[key])
     if out is None:
         raise BadInputError(src, f"must be a finite number, got {doc[key]!r}", key)
     return out
@@ -387,9 +397,13 @@ def _origin(doc: dict[str, Any], src: str) -> tuple[float, float, float]:
     val = doc["origin"]
     if not isinstance(val, list | tuple) or len(val) != 3:
         raise BadInputError(src, f"must be a list of 3 numbers [x, y, yaw], got {val!r}", "origin")
-    out = [_to_float(v) for v in val]
+    out = [yaml_float(v) for v in val]
     if any(v is None for v in out):
         raise BadInputError(src, f"must be 3 finite numbers [x, y, yaw], got {val!r}", "origin")
+    if max(abs(out[0]), abs(out[1])) > _MAX_ORIGIN_M:  # type: ignore[arg-type]
+        raise BadInputError(
+            src, f"x and y must lie within +-{_MAX_ORIGIN_M:g} m, got {val!r}", "origin"
+        )
     return (out[0], out[1], out[2])  # type: ignore[return-value]
 
 
@@ -425,7 +439,7 @@ def parse_environment(section: Any, src: str = "<map>") -> Environment:
     vals = {}
     for key in ("floor_z_m", "ceiling_z_m"):
         if key in section:
-            v = _to_float(section[key])
+            v = yaml_float(section[key])
             if v is None:
                 raise BadInputError(
                     src, f"must be a finite number [m], got {section[key]!r}", f"quadnav.{key}"
@@ -459,7 +473,7 @@ def parse_environment(section: Any, src: str = "<map>") -> Environment:
         for key in akeys:
             if key not in a:
                 raise BadInputError(src, "missing key", f"{where}.{key}")
-            v = _to_float(a[key])
+            v = yaml_float(a[key])
             if v is None:
                 raise BadInputError(
                     src, f"must be a finite number, got {a[key]!r}", f"{where}.{key}"
@@ -521,6 +535,12 @@ def _read_image(path: Path, src: str) -> np.ndarray:
     (cv2 returns raw samples; map_server's GraphicsMagick scales by maxval).
     """
     try:
+        if path.exists() and not (path.is_file() or path.is_dir()):
+            raise BadInputError(src, f"image {path} is not a regular file", "image")
+        if path.is_file() and path.stat().st_size > _MAX_IMAGE_BYTES:
+            raise BadInputError(
+                src, f"image {path} is larger than {_MAX_IMAGE_BYTES >> 30} GiB", "image"
+            )
         raw = path.read_bytes()
     except FileNotFoundError:
         raise BadInputError(src, f"image file {path} does not exist", "image") from None
@@ -539,6 +559,11 @@ def _read_image(path: Path, src: str) -> np.ndarray:
         )
     if img.size == 0 or img.shape[0] == 0 or img.shape[1] == 0:
         raise BadInputError(src, f"image {path} has no pixels", "image")
+    if img.shape[0] * img.shape[1] > _MAX_IMAGE_CELLS:
+        raise BadInputError(
+            src, f"image {path} has {img.shape[1]} x {img.shape[0]} pixels, more than the "
+            f"{_MAX_IMAGE_CELLS:,} cells a map may have", "image",
+        )  # fmt: skip
     if img.dtype not in (np.uint8, np.uint16):
         raise BadInputError(src, f"image {path} has {img.dtype} pixels; use 8- or 16-bit", "image")
     maxval = _pnm_maxval(raw)

@@ -71,6 +71,12 @@ def attach_negative_values(argv: Sequence[str]) -> list[str]:
     return out
 
 
+def _interrupted(command: str) -> int:
+    """Ctrl-C: one line, exit code 130."""
+    sys.stderr.write(f"quadnav {command}: interrupted\n")
+    return 130
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``quadnav`` console script; returns the process exit code."""
     parser = build_parser()
@@ -85,9 +91,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"quadnav {args.command}: mission failed: {exc}\n")
         return 3
     except KeyboardInterrupt:
-        sys.stderr.write(f"quadnav {args.command}: interrupted\n")
-        return 130
+        return _interrupted(args.command)
     except Exception as exc:  # noqa: BLE001 - the last line of defence: one line, exit 1
+        if isinstance(exc, SystemError) and isinstance(exc.__cause__, KeyboardInterrupt):
+            return _interrupted(args.command)  # Ctrl-C inside a compiled (numba) kernel
         if os.environ.get("QUADNAV_DEBUG"):
             traceback.print_exc()
         sys.stderr.write(

@@ -47,7 +47,13 @@ from sim.faults import FaultSpec, parse_faults
 from sim.output import check_output_dir, staged_output_dir, staged_output_file
 from sim.run_outputs import json_safe
 from sim.runner import use_one_core
-from sim.scenario import ScenarioConfig, load_config
+from sim.scenario import (
+    ScenarioConfig,
+    check_cruise,
+    config_sets,
+    flight_heights,
+    load_config,
+)
 
 MISSIONS = ("fly", "goto", "explore")
 CSV_FIELDS = (
@@ -231,11 +237,18 @@ def tour_waypoints(
     return np.column_stack([xy, np.full(len(xy), float(z_m))])
 
 
-def cruise_height(map_file: MapFile, above_floor_m: float = 1.0) -> float:
-    """Cruise z [m] in W: ``above_floor_m`` over the floor, kept 0.3 m from floor and ceiling."""
-    env = map_file.environment
-    z = env.floor_z_m + above_floor_m
-    return float(min(max(z, env.floor_z_m + 0.3), env.ceiling_z_m - 0.3))
+def cruise_height(map_file: MapFile, config: str | None, cfg: ScenarioConfig) -> float:
+    """Cruise z [m] in W of a batch run: the scenario YAML's ``mission.cruise_z_m`` when
+    ``config`` gives it, else 1 m over the map's floor or as high as
+    :func:`sim.scenario.flight_heights` allows below that (BadInputError naming the config or
+    the map when the height is outside them)."""
+    if config_sets(config, "mission", "cruise_z_m"):
+        z, src = cfg.mission.cruise_z_m, str(config)
+    else:
+        z = min(map_file.environment.floor_z_m + 1.0, flight_heights(map_file, cfg)[1])
+        src = str(map_file.yaml_path)
+    check_cruise(z, map_file, cfg, src)
+    return float(z)
 
 
 # --------------------------------------------------------------------------------- one run
@@ -260,7 +273,7 @@ def _build_task(spec: RunSpec, map_file: MapFile, cfg: ScenarioConfig, start: tu
     """The mission's task, with cfg adjusted for it (cruise height, exploration limits)."""
     from nav.mission import WaypointTask
 
-    z = cruise_height(map_file)
+    z = cruise_height(map_file, spec.config_path, cfg)
     cfg.mission = dataclasses.replace(cfg.mission, cruise_z_m=z)
     if spec.mission == "fly":
         tour = tour_waypoints(map_file, start[:2], spec.seed, spec.tour_goals, z)
@@ -363,11 +376,13 @@ def plan_runs(
     specs = tuple(f if isinstance(f, FaultSpec) else parse_faults([f])[0] for f in faults)
     if not maps:
         raise BadInputError("--maps", "no maps given")
-    load_config(None if config is None else str(config), {"lidar": lidar})  # validate first
+    config = None if config is None else str(config)
+    cfg = load_config(config, {"lidar": lidar})  # validate first
     names: dict[str, str] = {}
     for m in maps:
         map_file = read_map(resolve_map(str(m)))  # BadInputError names the file
         default_start(map_file)
+        cruise_height(map_file, config, cfg)
         name = Path(map_file.yaml_path).stem
         if name in names and names[name] != str(map_file.yaml_path):
             raise BadInputError(
@@ -380,9 +395,8 @@ def plan_runs(
     for name, yaml_path in names.items():
         for seed in seed_list:
             for v in variants:
-                spec = RunSpec(yaml_path, name, seed, mission, v, None, timeout_s,
-                               None if config is None else str(config), lidar, tour_goals,
-                               duration_s)  # fmt: skip
+                spec = RunSpec(yaml_path, name, seed, mission, v, None, timeout_s, config,
+                               lidar, tour_goals, duration_s)  # fmt: skip
                 if runs_dir is not None:
                     spec = dataclasses.replace(spec, out_dir=str(runs_dir / spec.run_name))
                 runs.append(spec)

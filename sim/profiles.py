@@ -19,7 +19,7 @@ from typing import Any
 
 from control.params import NominalParams
 from maps.errors import BadInputError
-from maps.io import parse_yaml
+from maps.io import parse_yaml, yaml_float
 
 PROFILE_DIR = Path(__file__).resolve().parent / "vehicles"
 DEFAULT_PROFILE = PROFILE_DIR / "paper_quadrotor.yaml"
@@ -105,11 +105,9 @@ class VehicleProfile:
 
 
 def _check_number(src: str, key: str, value: Any, positive: bool, allow_zero: bool) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise BadInputError(src, f"must be a number, got {value!r}", key)
-    v = float(value)
-    if not math.isfinite(v):
-        raise BadInputError(src, f"must be finite, got {value!r}", key)
+    v = yaml_float(value)
+    if v is None:
+        raise BadInputError(src, f"must be a finite number, got {value!r}", key)
     if positive and (v < 0.0 or (v == 0.0 and not allow_zero)):
         raise BadInputError(src, f"must be {'>= 0' if allow_zero else '> 0'}, got {value!r}", key)
     return v
@@ -205,7 +203,14 @@ def profile_from_dict(data: Any, source: str = "<profile>") -> VehicleProfile:
         raise BadInputError(source, "must be in (0, 1]", "battery.figure_of_merit")
     if not 0.0 < bat.motor_efficiency <= 1.0:
         raise BadInputError(source, "must be in (0, 1]", "battery.motor_efficiency")
+    if not bat.cutoff_cell_v < bat.ocv_cell_v[-1]:
+        raise BadInputError(
+            source, f"must be below the full cell's {bat.ocv_cell_v[-1]:g} V (battery.ocv_cell_v)",
+            "battery.cutoff_cell_v",
+        )  # fmt: skip
     mot = MotorProfile(**motor)
+    if mot.quantization_levels == 1:
+        raise BadInputError(source, "must be 0 (off) or at least 2", "motor.quantization_levels")
     if mot.min_speed_rad_s >= mot.max_speed_rad_s:
         raise BadInputError(source, "must be below motor.max_speed_rad_s", "motor.min_speed_rad_s")
     prof = VehicleProfile(name=name, motor=mot, battery=bat, **vehicle)
@@ -229,6 +234,8 @@ def load_profile(path: str | os.PathLike | None = None) -> VehicleProfile:
         text = p.read_text()
     except OSError as exc:
         raise BadInputError(str(p), f"cannot read the vehicle profile ({exc.strerror})") from exc
+    except UnicodeDecodeError:
+        raise BadInputError(str(p), "not UTF-8 text, not a vehicle profile YAML") from None
     return profile_from_dict(parse_yaml(text, str(p), "not valid YAML ({})"), str(p))
 
 

@@ -23,7 +23,7 @@ import numpy as np
 from control.flight_controller import FlightController
 from maps.errors import BadInputError
 from maps.grid import FREE, OccupancyGrid
-from maps.io import MapFile, parse_yaml
+from maps.io import MapFile, parse_yaml, yaml_float
 from nav.ekf import EkfConfig, ErrorStateEkf
 from nav.ekf_models import quat_from_euler
 from nav.guard import GuardConfig
@@ -76,6 +76,50 @@ _NESTED = {
 }
 
 
+# [m] how far inside the IR altimeter's range a flight height must stay (the range along a
+# body tilted by 15 deg is 3.5 % longer; noise): above the range the height is not measured,
+# and an office goto at a cruise of 1.5 m (the altimeter's whole range) climbed to 2.57 m,
+# 13 cm under the ceiling, and "landed" 1.5 m above the floor
+ALTIMETER_MARGIN_M = 0.2
+HEIGHTS_RULE = "0.3 m from floor and ceiling, and 0.2 m inside the altimeter's range"
+
+
+def flight_heights(map_file: MapFile, cfg: ScenarioConfig) -> tuple[float, float]:
+    """The (lowest, highest) height [m] in W a waypoint or the cruise may have on
+    ``map_file`` (:data:`HEIGHTS_RULE`); BadInputError naming the map when none is left."""
+    env = map_file.environment
+    lo = env.floor_z_m + 0.3
+    hi = min(env.ceiling_z_m - 0.3,
+             env.floor_z_m + cfg.altimeter.max_range_m - ALTIMETER_MARGIN_M)  # fmt: skip
+    if lo > hi:
+        raise BadInputError(
+            str(map_file.yaml_path), f"a floor at {env.floor_z_m:g} m and a ceiling at "
+            f"{env.ceiling_z_m:g} m leave no height to fly at ({HEIGHTS_RULE})",
+            "quadnav.ceiling_z_m",
+        )  # fmt: skip
+    return lo, hi
+
+
+def check_cruise(z: float, map_file: MapFile, cfg: ScenarioConfig, src: str) -> None:
+    """BadInputError (``src``, ``mission.cruise_z_m``) unless the cruise height ``z`` [m]
+    lies within :func:`flight_heights`."""
+    lo, hi = flight_heights(map_file, cfg)
+    if not lo <= z <= hi:
+        raise BadInputError(
+            src, f"the cruise altitude {z:g} m must lie between {lo:g} and {hi:g} m on "
+            f"{Path(map_file.yaml_path).name} ({HEIGHTS_RULE})", "mission.cruise_z_m",
+        )  # fmt: skip
+
+
+def config_sets(path: str | Path | None, section: str, key: str) -> bool:
+    """True when the scenario YAML at ``path`` (already read by :func:`load_config`) gives
+    ``section.key`` itself, rather than leaving it to its default."""
+    if path is None:
+        return False
+    data = parse_yaml(Path(path).read_text(), str(path)) or {}
+    return isinstance(data.get(section), dict) and key in data[section]
+
+
 def load_config(path: str | Path | None, overrides: dict[str, Any]) -> ScenarioConfig:
     """Defaults, then the YAML file at ``path`` (if any), then non-None ``overrides``.
 
@@ -113,8 +157,11 @@ def load_config(path: str | Path | None, overrides: dict[str, Any]) -> ScenarioC
             kwargs[key] = _typed(known[key].type, value, src, key, key)
     try:
         cfg = ScenarioConfig(**kwargs)
-    except BadInputError:
-        raise  # it names its flag already
+    except BadInputError as exc:
+        key = exc.source.removeprefix("--").replace("-", "_")
+        if key in data and key not in flags:  # the file's key, not the flag it names
+            raise BadInputError(src, exc.message, key) from None
+        raise
     except (TypeError, ValueError) as exc:
         raise BadInputError(src, str(exc)) from None
     if cfg.vehicle is not None:  # readable and valid before any run (each would fail)
@@ -146,6 +193,7 @@ def _nested(cls: type, value: Any, src: str, key: str) -> Any:
                     raise BadInputError(src, "must be an integer", f"{key}.{k}")
                 v = int(v)
             _check_sign(v, src, f"{key}.{k}", f"{key}.{k}")
+            _check_range(v, src, f"{key}.{k}")
         kw[k] = v
     try:
         return cls(**kw)
@@ -171,6 +219,22 @@ _POSITIVE = {
 }  # fmt: skip
 
 
+# Config numbers with bounds beyond their sign: (lowest, highest), both allowed. A 1-bit IMU
+# reads only full scale (the filter failed with a LinAlgError, exit 1); a low-battery
+# fraction of 5 sent every mission home at take-off (exit 3, as if the battery were flat).
+_RANGES = {
+    "mission.low_battery_fraction": (0.0, 1.0),
+    "imu.adc_bits": (8, 32),
+}
+
+
+def _check_range(v: float, src: str, key: str) -> None:
+    """BadInputError (``src``, field ``key``) unless ``v`` lies in ``_RANGES[key]`` (if any)."""
+    lo, hi = _RANGES.get(key, (-math.inf, math.inf))
+    if not lo <= v <= hi:
+        raise BadInputError(src, f"must lie in [{lo:g}, {hi:g}], got {v:g}", key)
+
+
 def _check_sign(v: float, src: str, key: str, shown: str | None) -> None:
     """BadInputError (``src``, field ``shown``) unless ``v`` has the sign config number
     ``key`` allows."""
@@ -183,9 +247,11 @@ def _check_sign(v: float, src: str, key: str, shown: str | None) -> None:
 
 
 def _number(v: Any, src: str, key: str | None) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+    """A finite config number (a numeric string too: YAML reads ``1e-5`` as one)."""
+    out = yaml_float(v)
+    if out is None:
         raise BadInputError(src, f"must be a finite number, got {v!r}", key)
-    return float(v)
+    return out
 
 
 def _typed(annotation: Any, v: Any, src: str, key: str, shown: str | None) -> Any:

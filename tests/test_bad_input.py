@@ -42,6 +42,24 @@ def _map_yaml(d: Path, body: str, image: bytes | None = b"P5\n4 4\n255\n" + byte
     return _write(d / "m.yaml", body)
 
 
+MAP_KEYS = (
+    "image: img.pgm\nresolution: 0.5\norigin: [0, 0, 0]\noccupied_thresh: 0.65\n"
+    "free_thresh: 0.2\nnegate: 0\n"
+)
+
+
+def _corrupt_gzip() -> bytes:
+    """A gzip stream with a byte in its deflate data flipped (zlib.error, not EOFError)."""
+    raw = bytearray(gzip.compress(b"FLASER 3 1 2 3 0 0 0 0 0 0 1 host 1\n" * 200))
+    raw[20] ^= 0xFF
+    return bytes(raw)
+
+
+def _folder(path: Path) -> Path:
+    path.mkdir(parents=True)
+    return path
+
+
 # Each case: (id, builder(tmp) -> argv (the output dir is tmp/out), text the line must contain)
 def _fly(m: str, *extra: str) -> list[str]:
     return ["fly", m, *GOOD_START, *GOOD_WP, *extra]
@@ -303,6 +321,117 @@ CASES = [
         "no time stamps",
     ),  # fmt: skip
     ("out-empty", lambda d: [*_fly("office"), "--out", ""], "--out: is empty"),
+    # ---- found by the session-33 audit (each had exited 0 with a wrong run, or 1)
+    (
+        "start-space-inside-a-number",
+        lambda d: ["fly", "office", "--start", "1 2,7.5", *GOOD_WP],
+        "--start",
+    ),  # fmt: skip
+    (
+        "map-image-not-a-regular-file",
+        lambda d: _fly(str(_map_yaml(d, MAP_KEYS.replace("img.pgm", "/dev/zero"), image=None))),
+        "not a regular file",
+    ),  # fmt: skip
+    (
+        "map-resolution-absurd",
+        lambda d: _fly(str(_map_yaml(d, MAP_KEYS.replace("0.5", "1e-300")))),
+        "resolution: must lie in",
+    ),  # fmt: skip
+    (
+        "map-origin-absurd",
+        lambda d: _fly(str(_map_yaml(d, MAP_KEYS.replace("[0, 0, 0]", "[1.0e308, 0, 0]")))),
+        "origin: x and y must lie within",
+    ),  # fmt: skip
+    (
+        "cruise-above-the-altimeter",
+        lambda d: [
+            *_fly("office"),
+            "--config",
+            str(_write(d / "c.yaml", "mission: {cruise_z_m: 1.5}\n")),
+        ],
+        "0.2 m inside the altimeter",
+    ),  # fmt: skip
+    (
+        "eval-cruise-above-the-ceiling",
+        lambda d: [
+            "eval",
+            "--maps",
+            "office",
+            "--seeds",
+            "1",
+            "--config",
+            str(_write(d / "c.yaml", "mission: {cruise_z_m: 10}\n")),
+        ],
+        "c.yaml: mission.cruise_z_m",
+    ),  # fmt: skip
+    (
+        "config-key-named-as-the-file-not-a-flag",
+        lambda d: [*_fly("office"), "--config", str(_write(d / "c.yaml", "lidar: foo\n"))],
+        "c.yaml: lidar: unknown scanner",
+    ),  # fmt: skip
+    (
+        "config-low-battery-above-one",
+        lambda d: [
+            *_fly("office"),
+            "--config",
+            str(_write(d / "c.yaml", "mission: {low_battery_fraction: 5}\n")),
+        ],
+        "mission.low_battery_fraction: must lie in [0, 1]",
+    ),  # fmt: skip
+    (
+        "config-one-bit-imu",
+        lambda d: [*_fly("office"), "--config", str(_write(d / "c.yaml", "imu: {adc_bits: 1}\n"))],
+        "imu.adc_bits",
+    ),  # fmt: skip
+    (
+        "vehicle-not-utf8",
+        lambda d: [*_fly("office"), "--vehicle", str(_write(d / "v.yaml", b"\xff\xfe\x00"))],
+        "not UTF-8",
+    ),  # fmt: skip
+    (
+        "vehicle-cutoff-above-full",
+        lambda d: [
+            *_fly("office"),
+            "--vehicle",
+            str(_write(d / "v.yaml", "battery: {cutoff_cell_v: 5.0}\n")),
+        ],
+        "battery.cutoff_cell_v",
+    ),  # fmt: skip
+    (
+        "vehicle-one-motor-level",
+        lambda d: [
+            *_fly("office"),
+            "--vehicle",
+            str(_write(d / "v.yaml", "motor: {quantization_levels: 1}\n")),
+        ],
+        "motor.quantization_levels",
+    ),  # fmt: skip
+    (
+        "scan-negative-seed",
+        lambda d: [
+            "scan",
+            "office",
+            "--pose",
+            "1",
+            "7.5",
+            "0",
+            "--seed",
+            "-1",
+            "--out",
+            str(d / "s.json"),
+        ],
+        "--seed: must be an integer >= 0",
+    ),  # fmt: skip
+    (
+        "slam-corrupt-gzip",
+        lambda d: ["slam", str(_write(d / "c.log.gz", _corrupt_gzip()))],
+        "cannot read the log",
+    ),  # fmt: skip
+    (
+        "slam-a-folder-that-is-no-bag",
+        lambda d: ["slam", str(_folder(d / "logs"))],
+        "a folder, but no ROS bag",
+    ),  # fmt: skip
     (
         "explore-duration-inf",
         lambda d: ["explore", "office", *GOOD_START, "--duration", "inf"],
@@ -428,3 +557,19 @@ def test_a_value_beginning_with_a_minus_sign_is_a_value_not_an_option():
     pose = ["scan", "m.yaml", "--pose", "-1", "2", "-0.5", "--out", "s.json"]
     assert attach_negative_values(pose) == pose
     assert build_parser().parse_args(pose).pose == [-1.0, 2.0, -0.5]
+
+
+def test_ctrl_c_inside_a_compiled_kernel_is_an_interrupt_not_an_internal_error(capsys, monkeypatch):
+    # numba's dispatcher reports a KeyboardInterrupt raised inside it as a SystemError
+    import sim.commands.scan as scan
+
+    def interrupted(args):  # noqa: ANN001, ANN202, ARG001
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as k:
+            raise SystemError("CPUDispatcher returned a result with an exception set") from k
+
+    monkeypatch.setattr(scan, "run", interrupted)
+    code, _, err = _run(["scan", "office", "--pose", "1", "7.5", "0", "--out", "x.json"], capsys)
+    assert code == 130
+    assert err.strip() == "quadnav scan: interrupted"

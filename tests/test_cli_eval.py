@@ -174,3 +174,18 @@ def test_summary_statistics_of_known_runs() -> None:
     room = ev.summarize(runs)["per_map"]["room"]
     assert room["ate_rmse_m_median"] == pytest.approx(0.35)  # mean of the middle two of 2
     assert math.isnan(ev.summarize(runs[3:])["overall"]["ate_rmse_m_median"])
+
+
+def test_the_cruise_is_the_configs_when_it_gives_one_else_a_metre_over_the_floor(room, tmp_path):
+    from maps.errors import BadInputError
+    from sim.scenario import load_config
+
+    m = read_map(room)  # floor 0 m, ceiling 2.6 m
+    assert ev.cruise_height(m, None, load_config(None, {})) == 1.0
+    given = tmp_path / "c.yaml"
+    given.write_text("mission: {cruise_z_m: 1.2}\n")
+    assert ev.cruise_height(m, str(given), load_config(given, {})) == 1.2
+    # 1.5 m is the IR altimeter's whole range: the height would not be measured up there
+    given.write_text("mission: {cruise_z_m: 1.5}\n")
+    with pytest.raises(BadInputError, match="c.yaml: mission.cruise_z_m: .* between 0.3 and 1.3"):
+        ev.cruise_height(m, str(given), load_config(given, {}))

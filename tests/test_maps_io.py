@@ -409,7 +409,7 @@ def test_round_trip(tmp_path: Path) -> None:
 
 
 def test_round_trip_png_and_tiny_floats(tmp_path: Path) -> None:
-    g = _sample_grid(origin=(1e-7, -3e20, -2.5))
+    g = _sample_grid(origin=(1e-7, -3e6, -2.5e-9))  # '1e-07' is a string to YAML 1.1
     y, img = write_map(tmp_path / "p.yaml", g, image_name="p.png")
     assert img.suffix == ".png"
     doc = yaml.safe_load(y.read_text())  # plain PyYAML reads every number as a float

@@ -28,6 +28,17 @@ def test_start_strings_round_trip(values):
     assert parse_floats(text, "--start", 2, 3) == tuple(values)
 
 
+@pytest.mark.parametrize("text", ["1 2,7.5", "1,7 .5", "1_0,7.5", "1,,2"])
+def test_a_space_or_underscore_inside_a_number_is_refused(text):
+    # '1 2,7.5' had been read as (12, 7.5): a start 11 m from the one the user meant
+    with pytest.raises(BadInputError, match="--start: .* is not a comma-separated list"):
+        parse_floats(text, "--start", 2, 3)
+
+
+def test_spaces_around_the_numbers_are_allowed():
+    assert parse_floats(" 1 , 7.5 ", "--start", 2, 3) == (1.0, 7.5)
+
+
 @SETTINGS
 @given(junk)
 def test_any_start_string_parses_or_raises_bad_input(text):

@@ -28,6 +28,7 @@ from __future__ import annotations
 import gzip
 import math
 import os
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -200,7 +201,14 @@ def read_carmen(path: str | os.PathLike) -> CarmenLog:
     """
     path = str(path)
     if not os.path.isfile(path):
-        raise BadInputError(path, "no such file; pass a CARMEN .log/.clf/.gz log")
+        what = (
+            "a folder, but no ROS bag (no metadata.yaml, .mcap or .db3 in it)"
+            if os.path.isdir(path)
+            else "not a regular file"
+            if os.path.exists(path)
+            else "no such file"
+        )
+        raise BadInputError(path, f"{what}; pass a CARMEN .log/.clf/.gz log or a ROS bag")
     scans = {kind: _Scans() for kind in SCAN_KINDS}
     odom: list[tuple[float, float, float, float]] = []
     try:
@@ -230,7 +238,7 @@ def read_carmen(path: str | os.PathLike) -> CarmenLog:
                             path, f"malformed ODOM message ({exc})", f"line {lineno}"
                         ) from None
                     odom.append((ts, x, y, th))
-    except (OSError, EOFError, gzip.BadGzipFile) as exc:
+    except (OSError, EOFError, gzip.BadGzipFile, zlib.error) as exc:  # zlib: corrupt data
         raise BadInputError(path, f"cannot read the log: {exc}") from None
     except UnicodeDecodeError as exc:
         raise BadInputError(path, f"not a text log: {exc}") from None

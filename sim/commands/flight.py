@@ -32,7 +32,14 @@ from sim.mission_run import MissionRun, configure_explore, explore_task
 from sim.output import check_output_dir, staged_output_dir
 from sim.run_outputs import write_run_outputs
 from sim.runner import Simulation
-from sim.scenario import ScenarioConfig, build_simulation, load_config
+from sim.scenario import (
+    HEIGHTS_RULE,
+    ScenarioConfig,
+    build_simulation,
+    check_cruise,
+    flight_heights,
+    load_config,
+)
 from sim.telemetry import ReplayWriter
 
 if TYPE_CHECKING:
@@ -40,10 +47,12 @@ if TYPE_CHECKING:
 
 
 def parse_floats(text: str, flag: str, n_min: int, n_max: int) -> tuple[float, ...]:
-    """'x,y[,z]' -> floats; BadInputError naming the flag on anything else."""
-    parts = [p for p in text.replace(" ", "").split(",")]
+    """'x,y[,z]' -> floats; BadInputError naming the flag on anything else. Spaces around a
+    number are allowed, not inside one ('1 2' is not 12), nor Python's '1_000'."""
     try:
-        vals = tuple(float(p) for p in parts)
+        if "_" in text:
+            raise ValueError
+        vals = tuple(float(p) for p in text.split(","))
     except ValueError:
         raise BadInputError(flag, f"{text!r} is not a comma-separated list of numbers") from None
     if not n_min <= len(vals) <= n_max:
@@ -75,14 +84,12 @@ def check_waypoints(
     from sim.world import World
 
     world = World(map_file.grid, map_file.environment)
-    lo, hi = flight_heights(map_file)
+    lo, hi = flight_heights(map_file, cfg)
     for i, (x, y, z) in enumerate(waypoints, 1):
         where = f"waypoint {i} ({x:g}, {y:g}, {z:g})"
         if not lo <= z <= hi:
-            raise BadInputError(
-                flag, f"{where}: z must lie between {lo:g} and {hi:g} m (0.3 m from floor "
-                "and ceiling)"
-            )  # fmt: skip
+            raise BadInputError(flag, f"{where}: z must lie between {lo:g} and {hi:g} m "
+                                f"({HEIGHTS_RULE})")  # fmt: skip
         if int(map_file.grid.state_at(np.array([x, y]))) != 0:
             raise unreachable(flag, f"{where} is not in free space of the map")
         if world.clearance(np.array([x, y])) < cfg.body.radius_m:
@@ -92,13 +99,6 @@ def check_waypoints(
 def unreachable_goal(flag: str, message: str) -> MissionError:
     """The error of a goal the vehicle cannot be at: a mission that cannot be flown (exit 3)."""
     return MissionError(f"{flag}: {message}")
-
-
-def flight_heights(map_file: MapFile) -> tuple[float, float]:
-    """The (lowest, highest) height [m] a waypoint or the cruise may have on ``map_file``:
-    0.3 m above its floor, 0.3 m below its ceiling."""
-    env = map_file.environment
-    return env.floor_z_m + 0.3, env.ceiling_z_m - 0.3
 
 
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
@@ -155,14 +155,7 @@ def prepare(
         {"lidar": args.lidar, "vehicle": args.vehicle, "seed": args.seed,
          "localization": localization},
     )  # fmt: skip
-    lo, hi = flight_heights(map_file)
-    if not lo <= cfg.mission.cruise_z_m <= hi:
-        raise BadInputError(
-            str(args.config or map_file.yaml_path),
-            f"the cruise altitude {cfg.mission.cruise_z_m:g} m must lie between {lo:g} and "
-            f"{hi:g} m on this map (0.3 m from its floor and ceiling)",
-            "mission.cruise_z_m",
-        )
+    check_cruise(cfg.mission.cruise_z_m, map_file, cfg, str(args.config or map_file.yaml_path))
     s = parse_floats(args.start, "--start", 2, 3)
     start = (s[0], s[1], s[2] if len(s) > 2 else 0.0)
     return map_file, cfg, start

@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 
+from sim.commands import seed_argument
 from sim.output import check_output_dir, staged_output_dir
 
 
@@ -24,7 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("figure", choices=["fig7", "fig8"], help="which figure to reproduce")
     p.add_argument("--ideal", action="store_true", help="without the paper's disturbances")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    p.add_argument("--seed", type=int, default=0, help="seed of the angle noise (default 0)")
+    p.add_argument(
+        "--seed", type=seed_argument, default=0, help="seed of the angle noise (default 0)"
+    )
     p.set_defaults(func=run)
 
 

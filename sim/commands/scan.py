@@ -16,6 +16,7 @@ import math
 import numpy as np
 
 from maps.errors import BadInputError
+from sim.commands import seed_argument
 from sim.output import check_output_file, staged_output_file
 from sim.raycast import rotation_zyx
 from sim.sensors.lidar import LIDAR_PROFILES, Lidar, LidarMount
@@ -97,6 +98,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--noiseless", action="store_true", help="exact ranges: no noise, dropouts or rounding"
     )
-    p.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    p.add_argument("--seed", type=seed_argument, default=0, help="random seed (0)")
     p.add_argument("--out", required=True, metavar="FILE.json", help="output JSON file")
     p.set_defaults(func=run)
