@@ -759,9 +759,14 @@ class Mission:
         config: MissionConfig | None = None,
         task_factories: dict[str, Callable[[], Task]] | None = None,
         guard: GuardConfig | None = None,
+        heights: tuple[float, float] = (-math.inf, math.inf),
     ) -> None:
         self.task = task
         self.guard = ProximityGuard(guard)
+        # (lowest, highest) z [m] in W the ground station may send the vehicle to, with a goto
+        # or the sticks (sim.scenario.flight_heights: away from floor and ceiling, and within
+        # the altimeter's range, above which the height is not measured)
+        self.heights = heights
         self.task_factories = dict(task_factories or {})  # ground-station tasks by name
         self.hold_when_done = False  # hover (not land) when the task is exhausted
         self._commands: list[tuple[str, tuple | None]] = []
@@ -826,7 +831,7 @@ class Mission:
             elif kind == "hover" and airborne:
                 self._hold_here(t, est, math.inf)
             elif kind == "goto" and target is not None:
-                z = target[2] if len(target) > 2 else math.nan
+                z = float(np.clip(target[2], *self.heights)) if len(target) > 2 else math.nan
                 self.task = GotoTask(np.array([target[0], target[1], z]))  # planned, not straight
                 if airborne:
                     self._reference = None
@@ -1175,7 +1180,12 @@ class Mission:
         )
         dt = t - h.stamp
         yaw = h.yaw + cfg.manual_yaw_rate_radps * yaw_rate * dt
-        self._hold = Setpoint(t, h.position + vel * dt, vel, np.zeros(3), yaw, yaw_rate)
+        position = h.position + vel * dt
+        lo, hi = self.heights
+        if not lo <= position[2] <= hi:  # the sticks climb no higher than the heights allow
+            position[2] = min(max(position[2], lo), hi)
+            vel[2] = 0.0
+        self._hold = Setpoint(t, position, vel, np.zeros(3), yaw, yaw_rate)
         return self._hold
 
     def _rest(self, t: float, est: StateEstimate) -> Setpoint:

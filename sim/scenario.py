@@ -377,7 +377,7 @@ def build_simulation(
         ),
         cfg.guard,
     )
-    mission = Mission(task, cfg.mission, task_factories, cfg.guard)
+    mission = Mission(task, cfg.mission, task_factories, cfg.guard, flight_heights(map_file, cfg))
     try:
         controller = FlightController(
             truth.nominal(),

@@ -195,6 +195,28 @@ def test_manual_sticks_move_the_hold_point_and_release_hovers():
     assert np.allclose(sp.velocity, 0.0)
 
 
+def test_the_ground_station_keeps_the_vehicle_within_its_heights():
+    # above the IR altimeter's range the height is not measured: sticks and gotos stop there
+    m = Mission(WaypointTask(np.array([[1.0, 2.0, 1.0]])), MissionConfig(hover_s=100.0),
+                heights=(0.3, 1.3))  # fmt: skip
+    pos = HOME.copy()
+    t = 0.0
+    while m.mode != Mode.HOVER:
+        out = m.update(t, _estimate(t, pos))
+        pos = out.setpoint.position.copy() if out.armed else pos
+        t += 0.01
+    for _ in range(200):  # 2 s of full climb from 1 m at 0.5 m/s: would reach 2 m
+        t += 0.01
+        m.command("manual", sticks=(0.0, 0.0, 0.0, 1.0))
+        sp = m.update(t, _estimate(t, pos)).setpoint
+        pos = sp.position.copy()
+    assert m.mode == Mode.MANUAL
+    assert pos[2] == pytest.approx(1.3) and sp.velocity[2] == 0.0
+    m.command("goto", target=(1.5, 2.0, 5.0))
+    m.update(t + 0.01, _estimate(t, pos))
+    assert m.task.goal[2] == pytest.approx(1.3)
+
+
 def test_task_deadline_returns_home_and_lands():
     far = np.array([[30.0, 2.0, 1.0]])
     m = Mission(WaypointTask(far), MissionConfig(return_home=True, task_deadline_s=8.0))
