@@ -81,15 +81,19 @@ _NESTED = {
 # and an office goto at a cruise of 1.5 m (the altimeter's whole range) climbed to 2.57 m,
 # 13 cm under the ceiling, and "landed" 1.5 m above the floor
 ALTIMETER_MARGIN_M = 0.2
-HEIGHTS_RULE = "0.3 m from floor and ceiling, and 0.2 m inside the altimeter's range"
+SURFACE_MARGIN_M = 0.3  # [m] from the floor and from the ceiling
+HEIGHTS_RULE = (
+    f"{SURFACE_MARGIN_M:g} m from floor and ceiling, and {ALTIMETER_MARGIN_M:g} m inside the "
+    "altimeter's range"
+)
 
 
 def flight_heights(map_file: MapFile, cfg: ScenarioConfig) -> tuple[float, float]:
     """The (lowest, highest) height [m] in W a waypoint or the cruise may have on
     ``map_file`` (:data:`HEIGHTS_RULE`); BadInputError naming the map when none is left."""
     env = map_file.environment
-    lo = env.floor_z_m + 0.3
-    hi = min(env.ceiling_z_m - 0.3,
+    lo = env.floor_z_m + SURFACE_MARGIN_M
+    hi = min(env.ceiling_z_m - SURFACE_MARGIN_M,
              env.floor_z_m + cfg.altimeter.max_range_m - ALTIMETER_MARGIN_M)  # fmt: skip
     if lo > hi:
         raise BadInputError(
