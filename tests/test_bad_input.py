@@ -60,6 +60,12 @@ def _folder(path: Path) -> Path:
     return path
 
 
+def _office_with(d: Path, flag: str, text: str | bytes) -> list[str]:
+    """A good office flight with ``flag`` (``--config`` or ``--vehicle``) naming a file of
+    ``text``."""
+    return [*_fly("office"), flag, str(_write(d / f"{flag[2:]}.yaml", text))]
+
+
 # Each case: (id, builder(tmp) -> argv (the output dir is tmp/out), text the line must contain)
 def _fly(m: str, *extra: str) -> list[str]:
     return ["fly", m, *GOOD_START, *GOOD_WP, *extra]
@@ -344,11 +350,7 @@ CASES = [
     ),  # fmt: skip
     (
         "cruise-above-the-altimeter",
-        lambda d: [
-            *_fly("office"),
-            "--config",
-            str(_write(d / "c.yaml", "mission: {cruise_z_m: 1.5}\n")),
-        ],
+        lambda d: _office_with(d, "--config", "mission: {cruise_z_m: 1.5}\n"),
         "0.2 m inside the altimeter",
     ),  # fmt: skip
     (
@@ -366,44 +368,32 @@ CASES = [
     ),  # fmt: skip
     (
         "config-key-named-as-the-file-not-a-flag",
-        lambda d: [*_fly("office"), "--config", str(_write(d / "c.yaml", "lidar: foo\n"))],
-        "c.yaml: lidar: unknown scanner",
+        lambda d: _office_with(d, "--config", "lidar: foo\n"),
+        "config.yaml: lidar: unknown scanner",
     ),  # fmt: skip
     (
         "config-low-battery-above-one",
-        lambda d: [
-            *_fly("office"),
-            "--config",
-            str(_write(d / "c.yaml", "mission: {low_battery_fraction: 5}\n")),
-        ],
+        lambda d: _office_with(d, "--config", "mission: {low_battery_fraction: 5}\n"),
         "mission.low_battery_fraction: must lie in [0, 1]",
     ),  # fmt: skip
     (
         "config-one-bit-imu",
-        lambda d: [*_fly("office"), "--config", str(_write(d / "c.yaml", "imu: {adc_bits: 1}\n"))],
+        lambda d: _office_with(d, "--config", "imu: {adc_bits: 1}\n"),
         "imu.adc_bits",
     ),  # fmt: skip
     (
         "vehicle-not-utf8",
-        lambda d: [*_fly("office"), "--vehicle", str(_write(d / "v.yaml", b"\xff\xfe\x00"))],
+        lambda d: _office_with(d, "--vehicle", b"\xff\xfe\x00"),
         "not UTF-8",
     ),  # fmt: skip
     (
         "vehicle-cutoff-above-full",
-        lambda d: [
-            *_fly("office"),
-            "--vehicle",
-            str(_write(d / "v.yaml", "battery: {cutoff_cell_v: 5.0}\n")),
-        ],
+        lambda d: _office_with(d, "--vehicle", "battery: {cutoff_cell_v: 5.0}\n"),
         "battery.cutoff_cell_v",
     ),  # fmt: skip
     (
         "vehicle-one-motor-level",
-        lambda d: [
-            *_fly("office"),
-            "--vehicle",
-            str(_write(d / "v.yaml", "motor: {quantization_levels: 1}\n")),
-        ],
+        lambda d: _office_with(d, "--vehicle", "motor: {quantization_levels: 1}\n"),
         "motor.quantization_levels",
     ),  # fmt: skip
     (

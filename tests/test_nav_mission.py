@@ -169,14 +169,20 @@ def test_a_path_replaced_in_flight_starts_where_the_vehicle_can_stop(yaw_deg):
         assert np.linalg.norm(trace[k][2]) < 0.05  # at rest at the braking point
 
 
-def test_manual_sticks_move_the_hold_point_and_release_hovers():
-    m = Mission(WaypointTask(np.array([[1.0, 2.0, 1.0]])), MissionConfig(hover_s=100.0))
+def _hover_at_the_waypoint(m: Mission) -> tuple[np.ndarray, float]:
+    """Fly ``m`` (perfect tracking) until it hovers; (3,) the position [m] and the time [s]."""
     pos = HOME.copy()
     t = 0.0
     while m.mode != Mode.HOVER:
         out = m.update(t, _estimate(t, pos))
         pos = out.setpoint.position.copy() if out.armed else pos
         t += 0.01
+    return pos, t
+
+
+def test_manual_sticks_move_the_hold_point_and_release_hovers():
+    m = Mission(WaypointTask(np.array([[1.0, 2.0, 1.0]])), MissionConfig(hover_s=100.0))
+    pos, t = _hover_at_the_waypoint(m)
     m.update(t, _estimate(t, pos))
     m.command("manual", sticks=(0.0, 1.0, 0.0, 0.0))  # full forward pitch, facing +x
     start = pos.copy()
@@ -199,12 +205,7 @@ def test_the_ground_station_keeps_the_vehicle_within_its_heights():
     # above the IR altimeter's range the height is not measured: sticks and gotos stop there
     m = Mission(WaypointTask(np.array([[1.0, 2.0, 1.0]])), MissionConfig(hover_s=100.0),
                 heights=(0.3, 1.3))  # fmt: skip
-    pos = HOME.copy()
-    t = 0.0
-    while m.mode != Mode.HOVER:
-        out = m.update(t, _estimate(t, pos))
-        pos = out.setpoint.position.copy() if out.armed else pos
-        t += 0.01
+    pos, t = _hover_at_the_waypoint(m)
     for _ in range(200):  # 2 s of full climb from 1 m at 0.5 m/s: would reach 2 m
         t += 0.01
         m.command("manual", sticks=(0.0, 0.0, 0.0, 1.0))

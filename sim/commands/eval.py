@@ -12,6 +12,7 @@ import argparse
 import json
 import sys
 
+from sim.commands import int_at_least, positive_float
 from sim.faults import FAULTS, parse_faults
 
 
@@ -46,48 +47,28 @@ def run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
-    return v
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return v
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``eval`` subcommand."""
     p = sub.add_parser("eval", help="batch accuracy evaluation over maps x seeds",
                        description=__doc__.splitlines()[0])  # fmt: skip
     p.add_argument("--maps", nargs="+", required=True,
                    help="map YAML files or shipped map names")  # fmt: skip
-    p.add_argument("--seeds", type=_positive_int, required=True, help="N: seeds 0..N-1")
+    p.add_argument("--seeds", type=int_at_least(1), required=True, help="N: seeds 0..N-1")
     p.add_argument("--mission", choices=["fly", "goto", "explore"], default="fly",
                    help="fly: a tour of far-apart points (default); goto: a far goal; "
                    "explore: frontier exploration")  # fmt: skip
     p.add_argument("--fault", action="append", default=None, metavar="NAME@T0-T1",
                    help=f"fault from T0 to T1 [s] (repeatable; each pair also runs without): "
                    f"{', '.join(FAULTS)}")  # fmt: skip
-    p.add_argument("--workers", type=_positive_int, default=None,
+    p.add_argument("--workers", type=int_at_least(1), default=None,
                    help="worker processes (default: all cores)")  # fmt: skip
-    p.add_argument("--timeout", type=_positive_float, default=None,
+    p.add_argument("--timeout", type=positive_float, default=None,
                    help="wall-time limit per run [s]")  # fmt: skip
     p.add_argument("--config", default=None, help="scenario YAML (keys of ScenarioConfig)")
     p.add_argument("--lidar", default=None, help="urg-04lx (default) or utm-30lx")
-    p.add_argument("--tour-goals", type=_positive_int, default=3,
+    p.add_argument("--tour-goals", type=int_at_least(1), default=3,
                    help="far-apart points of a fly tour (default 3)")  # fmt: skip
-    p.add_argument("--duration", type=_positive_float, default=120.0,
+    p.add_argument("--duration", type=positive_float, default=120.0,
                    help="exploration time [s] (explore; default 120)")  # fmt: skip
     p.add_argument("--out", required=True, help="output directory")
     p.set_defaults(func=run_eval)
