@@ -24,7 +24,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -104,6 +104,10 @@ class MissionConfig:
     return_home: bool = False  # fly back to the start when the task is exhausted
     low_battery_fraction: float = 0.25  # [-] remaining charge that triggers return home
     unhealthy_hover_s: float = 3.0  # [s] hover on estimator failure before landing
+    # [s] a take-off after a landing (the ground station's) waits until the vehicle has
+    # rested this long, then aligns again: an alignment that began at the touchdown took
+    # its bounce for biases, and the take-off lost its height within a second
+    landed_settle_s: float = 1.0
     manual_speed_mps: float = 0.8  # [m/s] full stick horizontal speed
     manual_climb_mps: float = 0.5  # [m/s] full stick climb rate
     manual_yaw_rate_radps: float = 1.0  # [rad/s] full stick yaw rate
@@ -116,6 +120,26 @@ class MissionConfig:
     waypoint_lookahead_m: float = 4.0
     waypoint_clear_m: float = 0.10
     task_deadline_s: float = math.inf  # [s] after this the task ends: return home and land
+
+
+COMMANDS = ("takeoff", "land", "return_home", "hover", "goto", "explore", "manual")
+
+
+def _checked_numbers(
+    values: Any, lengths: tuple[int, ...], what: str, nan_last: bool = False
+) -> tuple[float, ...]:
+    """``values`` as floats when there are ``lengths`` of them and all are finite (the last
+    may be NaN with ``nan_last``); ValueError naming ``what`` otherwise."""
+    try:
+        out = tuple(float(v) for v in values)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be numbers, got {values!r}") from None
+    finite = [math.isfinite(v) or (nan_last and i == len(out) - 1 and math.isnan(v))
+              for i, v in enumerate(out)]  # fmt: skip
+    if len(out) not in lengths or not all(finite):
+        raise ValueError(f"{what} must be {' or '.join(map(str, lengths))} finite numbers, "
+                         f"got {values!r}")  # fmt: skip
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,7 +234,8 @@ class WaypointTask:
             raise MissionError(self._unreachable)
         if self._left is None:
             w = np.asarray(self.waypoints, dtype=float).reshape(-1, 3)
-            keep = np.concatenate([[True], np.linalg.norm(np.diff(w, axis=0), axis=1) > 1e-6])
+            keep = np.ones(len(w), dtype=bool)  # none at all: the ground station's take-off
+            keep[1:] = np.linalg.norm(np.diff(w, axis=0), axis=1) > 1e-6
             self._left = w[keep]  # as the reference keeps them: counted alike (resume)
             self._count = len(self._left)
         if not len(self._left):
@@ -779,6 +804,7 @@ class Mission:
         self._hold: Setpoint | None = None
         self._manual: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self._manual_stamp = -math.inf
+        self._takeoff_after = math.inf  # [s] a take-off commanded while landed: align then
         self._last_t = 0.0
         self._hover_duration = 0.0  # [s] how long the current HOVER lasts
         self._last_replan_check = -math.inf
@@ -806,12 +832,19 @@ class Mission:
         (x, y[, z]) [m]), ``explore`` (the task registered in ``task_factories``), ``manual``
         (sticks: roll, pitch, yaw rate, climb, each in [-1, 1]). After any command but
         ``land`` the vehicle hovers when its task is done instead of landing (the operator
-        decides when to land).
+        decides when to land). A malformed command (an unknown kind, a target or sticks of
+        the wrong length, not numbers or not finite; a goto's z may be NaN: the cruise
+        altitude) raises ValueError here, not in flight at the next tick.
         """
+        if kind not in COMMANDS:
+            raise ValueError(f"unknown ground command {kind!r}; one of {', '.join(COMMANDS)}")
+        if kind == "goto":
+            target = _checked_numbers(target, (2, 3), "a goto target (x, y[, z])", nan_last=True)
         if kind == "manual":
             if sticks is None:
                 return
-            self._manual = tuple(float(np.clip(s, -1.0, 1.0)) for s in sticks)  # type: ignore
+            vals = _checked_numbers(sticks, (4,), "sticks (roll, pitch, yaw rate, climb)")
+            self._manual = tuple(float(v) for v in np.clip(vals, -1.0, 1.0))  # type: ignore
             self._manual_stamp = self._last_t
         self._commands.append((kind, target))
 
@@ -823,9 +856,16 @@ class Mission:
                 self.hold_when_done = True
             if kind == "land" and airborne:
                 self._start_landing(t, est)
+            elif kind == "land":  # on the ground: it stays there (a pending take-off is off)
+                self._takeoff_after = math.inf
+                if self.mode == Mode.ALIGN:
+                    self._enter(Mode.LANDED, t)
             elif kind == "takeoff" and self.mode == Mode.LANDED:
+                # aligned again where it rests (the navigator starts a fresh filter) once it
+                # has settled, then up; home becomes the new start, as an autopilot's home
+                # is where it armed
                 self.task = WaypointTask(np.zeros((0, 3)))
-                self._start_takeoff(t, est)
+                self._takeoff_after = self._mode_since + self.config.landed_settle_s
             elif kind == "return_home" and airborne:
                 self._go_home(t, est)
             elif kind == "hover" and airborne:
@@ -869,6 +909,10 @@ class Mission:
                 self._start_takeoff(t, estimate)
             else:
                 return MissionOutput(self._rest(t, estimate), False, self.mode)
+        if self.mode == Mode.LANDED and t >= self._takeoff_after:
+            self._takeoff_after = math.inf
+            self._enter(Mode.ALIGN, t)
+            return MissionOutput(self._rest(t, estimate), False, self.mode)
         if self.mode == Mode.LANDED:
             return MissionOutput(self._rest(t, estimate), False, self.mode)
         if self.mode not in (Mode.LAND, Mode.HOVER) and not estimate.healthy:
@@ -1170,11 +1214,12 @@ class Mission:
             roll = pitch = yaw_rate = climb = 0.0
         h = self._hold
         c, s = math.cos(h.yaw), math.sin(h.yaw)
-        # body frame: pitch stick forward (+x), roll stick left (+y)
+        # body frame: pitch stick +1 forward (+x), roll stick +1 banks right, towards -y
+        # (sim.viewer.station.GroundCommand); it had moved the vehicle left
         vel = np.array(
             [
-                cfg.manual_speed_mps * (c * pitch - s * roll),
-                cfg.manual_speed_mps * (s * pitch + c * roll),
+                cfg.manual_speed_mps * (c * pitch + s * roll),
+                cfg.manual_speed_mps * (s * pitch - c * roll),
                 cfg.manual_climb_mps * climb,
             ]
         )

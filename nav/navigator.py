@@ -488,6 +488,18 @@ class Navigator:
         x = self.ekf.state
         return np.array([x[0], x[1], yaw_from_quaternion(x[6:10])])
 
+    def realign(self, position: np.ndarray) -> None:
+        """Align again on the ground before another take-off, resting at ``position`` (3,)
+        [m] in W: a fresh filter, initialized at rest after ``align_s`` as at the start. After
+        a touchdown the filter's biases carry the floor's reaction, and the ground station's
+        take-off on that filter lost its height within a second (estimator unhealthy, then a
+        wall; docs/viewer.md)."""
+        self.ekf = ErrorStateEkf(self.ekf.config)
+        self.start_position = np.asarray(position, dtype=float).copy()
+        self._align_imu, self._align_compass = [], []
+        self._pending.clear()
+        self._estimate = None
+
     def set_resting(self, rest_z: float | None) -> None:
         """The vehicle rests on the floor with its body origin at ``rest_z`` [m] (the mission
         disarmed it), or None once it is armed: while resting, zero velocity and the resting

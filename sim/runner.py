@@ -28,7 +28,7 @@ from threadpoolctl import threadpool_limits
 from control.flight_controller import FlightController, euler_state, setpoint_tuple
 from maps.grid import OccupancyGrid
 from nav import ekf_models as em
-from nav.mission import Mission
+from nav.mission import Mission, Mode
 from nav.msgs import (
     CompassReading,
     ImuSample,
@@ -218,6 +218,7 @@ class Simulation:
         self._held_setpoint: Setpoint | None = None
         self._held_setpoint_tuple: tuple[float, ...] = ()
         self._armed = False
+        self._mode = Mode.ALIGN  # the mission's mode at the last mission tick
         self._in_contact = False
         self._settled = False  # navigator.finish() done (after the mission finished)
         self._last_map_stamp = -math.inf
@@ -290,12 +291,17 @@ class Simulation:
         if k % d["mission"] == 0:
             for hook in self.hooks:
                 hook(self, t)
-            out = self.mission.update(t, nav.estimate(), nav.map(), veh.battery.soc, nav.obstacles)
+            est = nav.estimate()
+            out = self.mission.update(t, est, nav.map(), veh.battery.soc, nav.obstacles)
+            home = self.mission.home
+            if out.mode == Mode.ALIGN and self._mode == Mode.LANDED and home is not None:
+                # a take-off after a landing (the ground station): align again where it rests
+                nav.realign(np.array([est.position[0], est.position[1], home[2]]))
+            self._mode = out.mode
             self._setpoint = out.setpoint
             if out.armed and not self._armed:
                 self.controller.reset()
             if out.armed != self._armed:
-                home = self.mission.home
                 nav.set_resting(None if out.armed or home is None else float(home[2]))
             self._armed = out.armed
         if k % d["telemetry"] == 0:

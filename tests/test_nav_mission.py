@@ -192,6 +192,13 @@ def test_manual_sticks_move_the_hold_point_and_release_hovers():
         pos = m.update(t, _estimate(t, pos)).setpoint.position.copy()
     assert m.mode == Mode.MANUAL
     assert pos[0] - start[0] == pytest.approx(MissionConfig().manual_speed_mps, rel=0.05)
+    start = pos.copy()
+    for _ in range(100):  # 1 s of full right roll: banks right, towards -y (facing +x)
+        t += 0.01
+        m.command("manual", sticks=(1.0, 0.0, 0.0, 0.0))
+        pos = m.update(t, _estimate(t, pos)).setpoint.position.copy()
+    assert start[1] - pos[1] == pytest.approx(MissionConfig().manual_speed_mps, rel=0.05)
+    assert abs(pos[0] - start[0]) < 1e-6
     held = pos.copy()
     for _ in range(200):  # sticks released (no updates): automatic hover after the timeout
         t += 0.01
@@ -229,20 +236,42 @@ def test_task_deadline_returns_home_and_lands():
 
 
 def test_ground_station_land_and_takeoff_again():
-    m = Mission(WaypointTask(np.array([[1.0, 2.0, 1.0]])), MissionConfig(hover_s=100.0))
-    pos = HOME.copy()
-    t = 0.0
-    for _ in range(600):  # aligned and airborne, hovering at the waypoint
-        out = m.update(t, _estimate(t, pos))
-        pos = out.setpoint.position.copy() if out.armed else pos
-        t += 0.01
-    assert m.mode == Mode.HOVER
+    m = Mission(WaypointTask(np.array([[2.0, 2.0, 1.0]])), MissionConfig(hover_s=100.0))
+    pos, t = _hover_at_the_waypoint(m)  # 1 m east of home
     m.command("land")
     modes = _fly_from(m, t, pos, 30.0)
     assert modes[-1] == Mode.LANDED
+    landed_at = np.array([pos[0], pos[1], HOME[2]])  # on the floor below the waypoint
     m.command("takeoff")
-    out = m.update(100.0, _estimate(100.0, HOME))
+    out = m.update(100.0, _estimate(100.0, landed_at))
+    assert out.mode == Mode.ALIGN and not out.armed  # aligned again on the ground first
+    out = m.update(100.0 + MissionConfig().align_s, _estimate(100.0, landed_at))
     assert out.mode == Mode.TAKEOFF and out.armed
+    np.testing.assert_allclose(out.setpoint.position[:2], landed_at[:2], atol=1e-6)
+
+
+def test_land_before_take_off_keeps_the_vehicle_on_the_ground():
+    m = Mission(WaypointTask(np.array([[1.0, 2.0, 1.0]])))
+    m.update(0.0, _estimate(0.0, HOME))
+    m.command("land")  # while aligning
+    modes = _fly_from(m, 0.01, HOME.copy(), 10.0)
+    assert set(modes) == {Mode.LANDED}
+
+
+def test_malformed_ground_commands_are_refused_when_given():
+    m = Mission(WaypointTask(np.array([[1.0, 2.0, 1.0]])))
+    for kind, target, sticks in [
+        ("selfdestruct", None, None),
+        ("goto", (3.0,), None),
+        ("goto", (3.0, math.inf, 1.0), None),
+        ("goto", ("a", "b"), None),
+        ("manual", None, (0.0, 1.0, 0.0)),
+        ("manual", None, (0.0, math.nan, 0.0, 0.0)),
+    ]:
+        with pytest.raises(ValueError):
+            m.command(kind, target, sticks)
+    m.command("goto", (3.0, 2.0, math.nan))  # z NaN: at the cruise altitude
+    assert len(m._commands) == 1
 
 
 def _fly_from(m: Mission, t: float, pos: np.ndarray, duration: float) -> list[Mode]:
@@ -757,3 +786,24 @@ def test_a_long_legs_far_part_is_judged_as_the_vehicle_comes_near_it() -> None:
     path = task.next_path(a, grid)
     np.testing.assert_allclose(path, [a, b])  # handed out straight
     assert task.blocked_ahead(np.array([[3.5, 4.0, 1.0], b]), grid)
+
+
+def test_a_take_off_after_a_landing_aligns_again_and_flies():
+    # the ground station's Take off after the mission landed 1 m from home: on the filter of
+    # the touchdown the vehicle lost its height within a second and hit a wall
+    from maps.floorplans import resolve_map
+    from maps.io import read_map
+    from sim.scenario import build_simulation, load_config
+
+    cfg = load_config(None, {})
+    sim = build_simulation(read_map(resolve_map("office")), (1.0, 7.5, 0.0),
+                           WaypointTask(np.array([[2.0, 7.5, 1.0]])), cfg)  # fmt: skip
+    sim.run(40.0)
+    assert sim.mission.mode == Mode.LANDED
+    sim.mission.command("takeoff")
+    sim.run(sim.time_s + 8.0, stop_when_finished=False)
+    est, truth = sim.navigator.estimate(), sim.vehicle.position
+    assert sim.mission.mode == Mode.HOVER and est.healthy
+    assert truth[2] == pytest.approx(cfg.mission.cruise_z_m, abs=0.1)
+    np.testing.assert_allclose(truth[:2], [2.0, 7.5], atol=0.15)  # up where it had landed
+    assert sim.record.collisions == 0

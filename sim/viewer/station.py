@@ -57,6 +57,10 @@ class GroundCommand:
             len(self.sticks) != 4 or not all(-1.0 <= s <= 1.0 for s in self.sticks)
         ):
             raise ValueError(f"sticks must be 4 values in [-1, 1], got {self.sticks}")
+        if self.target is not None and (
+            len(self.target) != 3 or not np.all(np.isfinite(np.asarray(self.target, dtype=float)))
+        ):
+            raise ValueError(f"a goto target must be 3 finite numbers (x, y, z), got {self.target}")
 
 
 class CommandQueue:
