@@ -798,6 +798,9 @@ class Mission:
         self.config = config or MissionConfig()
         self.mode = Mode.ALIGN
         self.failure: str | None = None  # why the mission could not be completed
+        # why the ground station's latest task was refused (an unreachable goal): the
+        # operator's command fails, not the mission; the vehicle hovers where it is
+        self.refusal: str | None = None
         self.home: np.ndarray | None = None  # (3,) resting position on the ground [m]
         self._reference: PacedReference | None = None
         self._mode_since = 0.0  # [s] time the current mode was entered
@@ -1041,6 +1044,11 @@ class Mission:
             start, via = self._path_start(est)
             path = self.task.next_path(self._cruise_point(start), grid)
         except MissionError as exc:
+            if self.hold_when_done:  # the operator's command, refused: hover for the next
+                self.refusal = str(exc)
+                self.task = WaypointTask(np.zeros((0, 3)))
+                self._hover(t, est, math.inf)
+                return
             self.failure = str(exc)
             self._hover(t, est, self.config.hover_s)
             return

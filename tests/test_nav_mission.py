@@ -221,8 +221,8 @@ def test_the_ground_station_keeps_the_vehicle_within_its_heights():
     assert m.mode == Mode.MANUAL
     assert pos[2] == pytest.approx(1.3) and sp.velocity[2] == 0.0
     m.command("goto", target=(1.5, 2.0, 5.0))
-    m.update(t + 0.01, _estimate(t, pos))
-    assert m.task.goal[2] == pytest.approx(1.3)
+    m.update(t + 0.01, _estimate(t, pos), _walled_room())
+    assert m.refusal is None and m.task.goal[2] == pytest.approx(1.3)
 
 
 def test_task_deadline_returns_home_and_lands():
@@ -807,3 +807,39 @@ def test_a_take_off_after_a_landing_aligns_again_and_flies():
     assert truth[2] == pytest.approx(cfg.mission.cruise_z_m, abs=0.1)
     np.testing.assert_allclose(truth[:2], [2.0, 7.5], atol=0.15)  # up where it had landed
     assert sim.record.collisions == 0
+
+
+def test_a_ground_station_goal_in_a_wall_is_refused_and_the_vehicle_hovers():
+    # the operator's goto fails, not the mission: it had landed and failed the run (exit 3)
+    grid = _walled_room()
+    m = Mission(WaypointTask(np.array([[1.5, 2.0, 1.0]])), MissionConfig(hover_s=100.0))
+    pos, t = HOME.copy(), 0.0
+    while m.mode != Mode.HOVER:
+        out = m.update(t, _estimate(t, pos), grid)
+        pos = out.setpoint.position.copy() if out.armed else pos
+        t += 0.01
+    m.command("goto", (3.0, 1.0, 1.0))  # in the dividing wall
+    modes = set()
+    for _ in range(500):
+        t += 0.01
+        out = m.update(t, _estimate(t, pos), grid)
+        modes.add(out.mode)
+    assert m.refusal is not None and "3.00, 1.00" in m.refusal
+    assert m.failure is None and m.mode == Mode.HOVER and Mode.LAND not in modes
+    np.testing.assert_allclose(out.setpoint.position, pos, atol=1e-6)  # where it was
+
+
+def test_the_viewer_link_shows_the_operator_a_refusal_once():
+    from types import SimpleNamespace
+
+    from sim.commands.flight import ViewerLink
+
+    shown: list[str] = []
+    viewer = SimpleNamespace(poll_commands=list, show_refusal=shown.append, pace=lambda t: None)
+    link = ViewerLink(viewer, 0.05)  # type: ignore[arg-type]
+    mission = Mission(WaypointTask(np.zeros((0, 3))))
+    sim = SimpleNamespace(mission=mission)
+    mission.refusal = "goal (3.00, 1.00) lies in an obstacle"
+    link(sim, 0.0)  # type: ignore[arg-type]
+    link(sim, 0.1)  # type: ignore[arg-type]
+    assert shown == ["goal (3.00, 1.00) lies in an obstacle"]

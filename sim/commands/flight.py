@@ -245,6 +245,9 @@ class ViewerLink:
         self._next = t + self.period_s
         for cmd in self.viewer.poll_commands():
             sim.mission.command(cmd.kind, cmd.target, cmd.sticks)
+        if sim.mission.refusal is not None:
+            self.viewer.show_refusal(sim.mission.refusal)
+            sim.mission.refusal = None
         self.viewer.pace(t)
 
 

@@ -239,6 +239,7 @@ class Viewer(Protocol):
     def publish_map(self, snapshot: MapSnapshot) -> None: ...
     def pace(self, sim_time_s: float) -> None: ...
     def poll_commands(self) -> list[GroundCommand]: ...
+    def show_refusal(self, reason: str) -> None: ...
     def close(self) -> None: ...
 
 
@@ -386,6 +387,10 @@ class LiveViewer:
         """Ground-station commands since the last call, oldest first."""
         return self.station.poll_commands()
 
+    def show_refusal(self, reason: str) -> None:
+        """Tell the operator why the vehicle refused the last command."""
+        self.station.show_refusal(reason)
+
     def close(self) -> None:
         """Stop the server and release a paused runner."""
         self.pacer.close()
@@ -421,6 +426,9 @@ class NullViewer:
     def poll_commands(self) -> list[GroundCommand]:
         """No commands, ever."""
         return []
+
+    def show_refusal(self, reason: str) -> None:
+        """Do nothing."""
 
     def close(self) -> None:
         """Do nothing."""

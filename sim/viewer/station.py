@@ -265,6 +265,11 @@ class GroundStation:
                 text += " [" + ", ".join(f"{s:+.2f}" for s in command.sticks) + "]"
             self._last_sent.content = f"sent: `{text}`"
 
+    def show_refusal(self, reason: str) -> None:
+        """Show under the buttons why the vehicle refused the last command."""
+        if self.commands_enabled:
+            self._last_sent.content = f"**refused**: {reason}"
+
     def _sender(self, kind: str) -> Callable[[object], None]:
         """A button callback that queues ``GroundCommand(kind)``."""
         return lambda _event: self.send(GroundCommand(kind))
