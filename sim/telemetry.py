@@ -63,6 +63,11 @@ _VECTORS = (
     "setpoint",
 )
 _RAGGED = ("scan_points", "path", "frontiers")
+# the per-frame shape of each vector field, and the width of each ragged one's rows
+_VECTOR_SHAPES = {"truth_position": (3,), "truth_quaternion": (4,), "est_position": (3,),
+                  "est_quaternion": (4,), "est_position_cov": (3, 3), "rotor_speeds": (4,),
+                  "setpoint": (3,)}  # fmt: skip
+_RAGGED_WIDTH = {"scan_points": 3, "path": 3, "frontiers": 2}
 
 
 class ReplayWriter:
@@ -145,6 +150,63 @@ class Replay:
             raise BadInputError(str(path), f"not a readable quadnav replay ({exc})") from None
         if "stamp" not in self._d:
             raise BadInputError(str(path), "not a quadnav replay (no 'stamp' array)")
+        odd = next((k for k, v in self._d.items() if not isinstance(v, np.ndarray)), None)
+        if odd is not None:  # a member that is not an .npy array
+            raise BadInputError(str(path), "not an array", odd)
+        self._check(str(path))
+
+    def _check(self, src: str) -> None:
+        """BadInputError (``src``, the field) unless every frame field has one row per frame
+        of its shape, the stamps are finite and never go back, the ragged fields' offsets
+        cut their arrays, and each frame's gate counts are sensor -> (accepted, rejected)."""
+        d = self._d
+        stamps = d["stamp"]
+        n = stamps.shape[0] if stamps.ndim == 1 else -1
+        if n < 0 or not np.issubdtype(stamps.dtype, np.number) or not np.all(np.isfinite(stamps)):
+            raise BadInputError(src, "frame stamps must be finite numbers, one per frame", "stamp")
+        if np.any(np.diff(stamps) < 0):
+            raise BadInputError(src, "frame stamps go backwards", "stamp")
+        if n == 0:
+            return  # maps only (the writer's empty fields have no row shape)
+        shapes: dict[str, tuple[int, ...]] = {
+            k: () for k in (*_SCALARS, "mode", "ekf_healthy", "gate_counts")
+        }
+        shapes.update(_VECTOR_SHAPES)
+        for key, shape in shapes.items():
+            if key not in d:
+                raise BadInputError(src, "missing from the replay", key)
+            if d[key].shape != (n, *shape):
+                want = "x".join(str(v) for v in (n, *shape))
+                raise BadInputError(src, f"shape {d[key].shape}, expected {want}", key)
+        for key, width in _RAGGED_WIDTH.items():
+            rows, off = d.get(key), d.get(key + "_offsets")
+            if rows is None or off is None:
+                raise BadInputError(src, "missing from the replay", key)
+            if rows.ndim != 2 or rows.shape[1] != width:
+                raise BadInputError(src, f"shape {rows.shape}, expected (m, {width})", key)
+            if (
+                off.shape != (n + 1,)
+                or not np.issubdtype(off.dtype, np.integer)
+                or off[0] != 0
+                or off[-1] != rows.shape[0]
+                or np.any(np.diff(off) < 0)
+            ):
+                raise BadInputError(src, "offsets do not cut the rows frame by frame",
+                                    key + "_offsets")  # fmt: skip
+        for i, text in enumerate(d["gate_counts"]):
+            try:
+                counts = json.loads(str(text))
+                ok = isinstance(counts, dict) and all(
+                    isinstance(v, list)
+                    and len(v) == 2
+                    and all(isinstance(c, int | float) and not isinstance(c, bool) for c in v)
+                    for v in counts.values()
+                )
+            except ValueError:
+                ok = False
+            if not ok:
+                raise BadInputError(src, f"frame {i}: not sensor -> [accepted, rejected]",
+                                    "gate_counts")  # fmt: skip
 
     def __len__(self) -> int:
         return int(self._d["stamp"].shape[0])

@@ -60,6 +60,43 @@ def test_not_a_replay(tmp_path):
         Replay(p)
 
 
+def _nan_one(a: np.ndarray) -> np.ndarray:
+    a = a.astype(float)
+    a[2] = np.nan
+    return a
+
+
+@pytest.mark.parametrize(
+    ("field", "corrupt", "needle"),
+    [
+        ("stamp", _nan_one, "stamp: frame stamps must be finite"),
+        ("stamp", lambda a: a[::-1], "stamp: frame stamps go backwards"),
+        ("stamp", lambda a: np.append(a, 1.0), "battery_v: shape (5,), expected 6"),
+        ("truth_position", lambda a: a[:, :2], "truth_position: shape (5, 2), expected 5x3"),
+        ("est_position_cov", lambda a: a[:, :2, :2], "est_position_cov: shape"),
+        ("scan_points", lambda a: a[:, :2], "scan_points: shape (10, 2), expected (m, 3)"),
+        ("scan_points_offsets", lambda a: a + 1, "scan_points_offsets: offsets do not cut"),
+        ("gate_counts", lambda a: np.array(["[1, 2]"] * 5), "gate_counts: frame 0"),
+        ("mode", None, "mode: missing from the replay"),
+    ],
+)
+def test_a_corrupt_replay_is_refused_naming_its_field(tmp_path, field, corrupt, needle):
+    # each of these had started the viewer on wrong content, or failed in it (exit 1)
+    w = ReplayWriter()
+    for i in range(5):
+        w.publish(_frame(0.1 * i, n_scan=i))
+    w.write(tmp_path / "good.npz")
+    data = dict(np.load(tmp_path / "good.npz"))
+    if corrupt is None:
+        del data[field]
+    else:
+        data[field] = corrupt(data[field])
+    np.savez(tmp_path / "replay.npz", **data)
+    with pytest.raises(BadInputError) as err:
+        Replay(tmp_path / "replay.npz")
+    assert needle in str(err.value)
+
+
 def test_replay_maps_are_8_bit_and_bounded(tmp_path):
     w = ReplayWriter(max_maps=4)
     prob = np.array([[0.0, 0.3, 1.0], [np.nan, 0.5, 0.9]], np.float32)

@@ -75,8 +75,6 @@ def load_run(rundir: str | Path) -> RunData:
         n = len(replay)
         if n == 0:
             raise BadInputError(str(path), "the replay holds no frames")
-        if np.any(np.diff(replay.stamps) < 0):
-            raise BadInputError(str(path), "frame stamps go backwards", "stamp")
         positions = np.stack([replay.frame(i).truth_position for i in range(n)])
         last_map = replay.map_at(float(replay.stamps[-1]))
     except BadInputError:
