@@ -435,6 +435,20 @@ def test_a_host_that_cannot_be_listened_on_is_bad_input_not_a_hang(host: str) ->
         start_server(host, free_port())
 
 
+def test_a_busy_last_port_is_bad_input_not_a_hang() -> None:
+    # viser counts on past 65535 and waits there
+    import socket
+
+    with socket.socket() as busy:
+        try:
+            busy.bind(("127.0.0.1", 65535))
+        except OSError:
+            pytest.skip("port 65535 is taken on this machine")
+        busy.listen()
+        with pytest.raises(BadInputError, match="--port: no free port from 65535 to 65535"):
+            start_server("127.0.0.1", 65535)
+
+
 # ---------------------------------------------------------------------------- replay
 def write_run(tmp_path: Path, n: int = 30) -> Path:
     tmp_path.mkdir(parents=True, exist_ok=True)

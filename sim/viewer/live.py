@@ -15,6 +15,7 @@ needs no ``if viewer:`` branches.
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import math
 import socket
@@ -60,18 +61,31 @@ def _quiet() -> Iterator[None]:
         yield
 
 
-def _check_bindable(host: str) -> None:
-    """BadInputError unless a TCP socket can listen on ``host`` (any port). viser itself
-    catches a failed bind and tries the next port, forever when the address is the problem.
-    Measured cause: ``quadnav view RUN --host 999.1.1.1`` hung with no output."""
+def _free_port(host: str, port: int) -> int:
+    """The first TCP port from ``port`` to 65535 that ``host`` can listen on; BadInputError
+    when the host cannot be bound at all or every such port is busy. viser itself catches a
+    failed bind and tries the next port, forever when the address is the problem, and past
+    65535 (measured: ``--host 999.1.1.1`` hung with no output, and so did ``--port 65535``
+    with 65535 busy)."""
     try:
         family, kind, proto, _, addr = socket.getaddrinfo(
             host, 0, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
         )[0]
-        with socket.socket(family, kind, proto) as sock:
-            sock.bind(addr)
-    except OSError as exc:  # socket.gaierror (no such host) is one
+    except OSError as exc:  # socket.gaierror (no such host)
         raise BadInputError("--host", f"cannot listen on {host} ({exc.strerror or exc})") from None
+    reason = ""
+    for candidate in range(port, 65536):
+        with socket.socket(family, kind, proto) as sock:
+            try:
+                sock.bind((addr[0], candidate, *addr[2:]))
+                return candidate
+            except OSError as exc:
+                if exc.errno != errno.EADDRINUSE:  # the address, not the port
+                    raise BadInputError(
+                        "--host", f"cannot listen on {host} ({exc.strerror or exc})"
+                    ) from None
+                reason = exc.strerror or str(exc)
+    raise BadInputError("--port", f"no free port from {port} to 65535 on {host} ({reason})")
 
 
 def start_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
@@ -87,7 +101,7 @@ def start_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer
     """
     if not 0 < int(port) < 65536:
         raise BadInputError("--port", f"{port} is not a TCP port (1..65535)")
-    _check_bindable(host)
+    port = _free_port(host, int(port))
     import viser
 
     try:
