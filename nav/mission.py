@@ -1232,6 +1232,15 @@ class Mission:
             ]
         )
         dt = t - h.stamp
+        # a deflection's velocity is reached at the acceleration limit (centred sticks still
+        # hold at once): a step to full stick had the hold point lead the vehicle by 0.27 m,
+        # which the position loop chased at 1.09 m/s, past where the guard stopped the hold
+        # point, into a door jamb
+        dv = vel - h.velocity
+        step = float(np.linalg.norm(dv))
+        if vel.any() and step > cfg.max_accel_mps2 * dt:
+            dv *= cfg.max_accel_mps2 * dt / step
+            vel = h.velocity + dv
         yaw = h.yaw + cfg.manual_yaw_rate_radps * yaw_rate * dt
         position = h.position + vel * dt
         lo, hi = self.heights

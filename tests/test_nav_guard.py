@@ -242,7 +242,8 @@ def test_a_vehicle_still_accelerating_toward_a_wall_stops_clear_of_it(
 
 def test_manual_sticks_into_a_wall_stop_the_hold_point_at_the_radius() -> None:
     """Remote control flight: full forward stick toward a wall 1 m ahead moves the hold
-    point to the guard's radius and no further, and pulling back moves it at once."""
+    point to the guard's radius and no further, and pulling back moves it at once (at the
+    acceleration limit, from rest: the guard stopped it)."""
     home = np.array([1.0, 2.0, 0.1])
     m = Mission(WaypointTask(np.array([[1.0, 2.0, 1.0]])), MissionConfig(hover_s=100.0))
     wall = _returns(_wall(2.0, 0.0, 4.0))
@@ -265,7 +266,8 @@ def test_manual_sticks_into_a_wall_stop_the_hold_point_at_the_radius() -> None:
         m.command("manual", sticks=(0.0, -1.0, 0.0, 0.0))
         pos = step(pos)
         t += 0.01
-    assert pos[0] == pytest.approx(2.0 - GuardConfig().radius_m - 0.4, abs=0.02)
+    back = 0.5 * MissionConfig().max_accel_mps2 * 0.5**2  # 0.125 m in 0.5 s from rest
+    assert pos[0] == pytest.approx(2.0 - GuardConfig().radius_m - back, abs=0.02)
 
 
 def test_a_dense_scan_is_thinned_to_the_spacing_and_cut_at_the_reach() -> None:

@@ -186,18 +186,24 @@ def test_manual_sticks_move_the_hold_point_and_release_hovers():
     m.update(t, _estimate(t, pos))
     m.command("manual", sticks=(0.0, 1.0, 0.0, 0.0))  # full forward pitch, facing +x
     start = pos.copy()
-    for _ in range(100):  # 1 s of full stick, refreshed
+    cfg = MissionConfig()
+    # 2 s of full stick, refreshed: up to speed at the acceleration limit, then at speed
+    ramp = cfg.manual_speed_mps**2 / (2.0 * cfg.max_accel_mps2)  # [m] 0.32 m in 0.8 s
+    run = ramp + cfg.manual_speed_mps * (2.0 - cfg.manual_speed_mps / cfg.max_accel_mps2)
+    for _ in range(200):
         t += 0.01
         m.command("manual", sticks=(0.0, 1.0, 0.0, 0.0))
         pos = m.update(t, _estimate(t, pos)).setpoint.position.copy()
     assert m.mode == Mode.MANUAL
-    assert pos[0] - start[0] == pytest.approx(MissionConfig().manual_speed_mps, rel=0.05)
-    start = pos.copy()
-    for _ in range(100):  # 1 s of full right roll: banks right, towards -y (facing +x)
+    assert pos[0] - start[0] == pytest.approx(run, rel=0.02)
+    m.command("manual", sticks=(0.0, 0.0, 0.0, 0.0))  # centred: hold at once
+    t += 0.01
+    start = m.update(t, _estimate(t, pos)).setpoint.position.copy()
+    for _ in range(200):  # 2 s of full right roll: banks right, towards -y (facing +x)
         t += 0.01
         m.command("manual", sticks=(1.0, 0.0, 0.0, 0.0))
         pos = m.update(t, _estimate(t, pos)).setpoint.position.copy()
-    assert start[1] - pos[1] == pytest.approx(MissionConfig().manual_speed_mps, rel=0.05)
+    assert start[1] - pos[1] == pytest.approx(run, rel=0.02)
     assert abs(pos[0] - start[0]) < 1e-6
     held = pos.copy()
     for _ in range(200):  # sticks released (no updates): automatic hover after the timeout
