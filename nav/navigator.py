@@ -354,11 +354,10 @@ class SlamLocalizer:
     def finish(self) -> None:
         """Landed: optimize the pose graph with every loop closure found (they are applied
         in batches during the flight), its front-end edges loosened along what their scans
-        did not see (``SubmapSlam.loosen_unseen``), and rebuild the whole map from the
+        did not see (``SubmapSlam.optimize_final``), and rebuild the whole map from the
         optimized poses, as the map of record (what the run writes out)."""
         if self.slam.node_ids:
-            self.slam.loosen_unseen()
-            self.slam.optimize()
+            self.slam.optimize_final()
             self._rebuild_map(whole=True)
 
     def _insert(self, k: int, pose: np.ndarray) -> None:

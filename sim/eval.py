@@ -96,6 +96,7 @@ class RunSpec:
     lidar: str | None  # scanner profile (None: the config's)
     tour_goals: int  # [-] far-apart points of a fly tour
     duration_s: float  # [s] exploration time (explore)
+    cruise_z_m: float  # [m] cruise altitude in W (:func:`cruise_height`, decided per map)
 
     @property
     def key(self) -> tuple[str, int, str]:
@@ -273,7 +274,7 @@ def _build_task(spec: RunSpec, map_file: MapFile, cfg: ScenarioConfig, start: tu
     """The mission's task, with cfg adjusted for it (cruise height, exploration limits)."""
     from nav.mission import WaypointTask
 
-    z = cruise_height(map_file, spec.config_path, cfg)
+    z = spec.cruise_z_m
     cfg.mission = dataclasses.replace(cfg.mission, cruise_z_m=z)
     if spec.mission == "fly":
         tour = tour_waypoints(map_file, start[:2], spec.seed, spec.tour_goals, z)
@@ -379,11 +380,12 @@ def plan_runs(
     config = None if config is None else str(config)
     cfg = load_config(config, {"lidar": lidar})  # validate first
     names: dict[str, str] = {}
+    cruise: dict[str, float] = {}  # [m] per map name
     for m in maps:
         map_file = read_map(resolve_map(str(m)))  # BadInputError names the file
         default_start(map_file)
-        cruise_height(map_file, config, cfg)
         name = Path(map_file.yaml_path).stem
+        cruise[name] = cruise_height(map_file, config, cfg)
         if name in names and names[name] != str(map_file.yaml_path):
             raise BadInputError(
                 "--maps", f"two maps named {name!r}: {names[name]} and {map_file.yaml_path}"
@@ -396,7 +398,7 @@ def plan_runs(
         for seed in seed_list:
             for v in variants:
                 spec = RunSpec(yaml_path, name, seed, mission, v, None, timeout_s, config,
-                               lidar, tour_goals, duration_s)  # fmt: skip
+                               lidar, tour_goals, duration_s, cruise[name])  # fmt: skip
                 if runs_dir is not None:
                     spec = dataclasses.replace(spec, out_dir=str(runs_dir / spec.run_name))
                 runs.append(spec)

@@ -469,6 +469,13 @@ class SubmapSlam:
                 edge, sqrt_info=np.linalg.cholesky(np.linalg.inv(cov)).T
             )
 
+    def optimize_final(self, max_nfev: int = 30) -> None:
+        """The final optimization (after a flight, at the end of a log): the front-end edges
+        loosened along what their scans did not see (:meth:`loosen_unseen`), then
+        :meth:`optimize`."""
+        self.loosen_unseen()
+        self.optimize(max_nfev=max_nfev)
+
     def _search_loops(self, k: int, nid: int, pose: np.ndarray, active: list[_Submap]) -> None:
         cfg = self.config
         g = self.to_global(pose)
@@ -767,8 +774,7 @@ def odometry_prior(poses: np.ndarray) -> MotionPrior:
 def finish_slam(slam: SubmapSlam, t0: float) -> SlamResult:
     """The final optimization, the poses and the map rebuilt from them, of an offline run
     started at ``t0`` (``time.perf_counter()``)."""
-    slam.loosen_unseen()
-    slam.optimize(max_nfev=100)
+    slam.optimize_final(max_nfev=100)
     poses = slam.poses()
     mapper = slam.build_map(poses)
     return SlamResult(

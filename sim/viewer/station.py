@@ -21,12 +21,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from nav.mission import COMMANDS
 from sim.telemetry import Frame
 
 if TYPE_CHECKING:  # viser is imported only when a station is built (headless runs skip it)
     import viser
 
-COMMAND_KINDS = ("takeoff", "goto", "explore", "return_home", "land", "manual")
+COMMAND_KINDS = tuple(k for k in COMMANDS if k != "hover")  # the mission's, hover aside
 STICK_LABELS = ("Roll (+ right)", "Pitch (+ forward)", "Yaw rate (+ left)", "Climb (+ up)")
 
 
